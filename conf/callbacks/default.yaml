@@ -1,0 +1,14 @@
+model_checkpoint:
+  _target_: lightning.pytorch.callbacks.ModelCheckpoint
+  dirpath: ${paths.output_dir}/checkpoints
+  filename: "epoch_{epoch:03d}"
+  auto_insert_metric_name: false
+  monitor: val/loss
+  mode: min
+  save_top_k: 1
+  save_last: true
+learning_rate_monitor:
+  _target_: lightning.pytorch.callbacks.LearningRateMonitor
+  logging_interval: epoch
+progress_bar:
+  _target_: lightning.pytorch.callbacks.RichProgressBar

@@ -1,0 +1,22 @@
+# python evaluate.py ckpt_path=PATH [data=synthetic|kitti_raw|kitti_odom] [evaluations=[depth,vo,homography,ground]]
+defaults:
+  - _self_
+  - paths: default
+  - data: synthetic
+  - logger: null
+  - hydra: default
+
+task_name: evaluate
+seed: 42
+camera_height: 1.65
+normal_prior: [0.0, -1.0, 0.0]
+ckpt_path: null
+# a checkpoint of the xi = 0 ablation (experiment=monodepth2), reported beside ours in the VO table
+ablation_ckpt_path: null
+evaluations: [depth, vo, homography, ground]
+device: cpu
+batch_size: 4
+precision: 32   # 32 or bf16 (networks only; geometry stays float32)
+vo_sequences: null        # null: the dataset's test sequences (KITTI odometry: 09, 10)
+homography_pairs: null    # path of a pairs file written by `python -m roadsfm.evaluation.pairs`; null: built and cached
+max_frames: null          # cap frames per sequence (quick looks)

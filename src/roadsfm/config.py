@@ -1,0 +1,37 @@
+"""Hydra/OmegaConf helpers shared by train.py and evaluate.py: resolvers and config checks."""
+
+from __future__ import annotations
+
+import netrc
+import os
+from pathlib import Path
+
+from omegaconf import OmegaConf
+
+
+def wandb_offline() -> bool:
+    """True unless the user is logged in to wandb (WANDB_API_KEY set or an api.wandb.ai entry in ~/.netrc).
+
+    WANDB_MODE=online/offline, when set, decides.
+    """
+    mode = os.environ.get("WANDB_MODE", "").lower()
+    if mode in ("online", "run"):
+        return False
+    if mode in ("offline", "dryrun", "disabled"):
+        return True
+    if os.environ.get("WANDB_API_KEY"):
+        return False
+    try:
+        rc = netrc.netrc(os.environ.get("NETRC", str(Path.home() / ".netrc")))
+        return rc.authenticators("api.wandb.ai") is None
+    except (FileNotFoundError, netrc.NetrcParseError, OSError):
+        return True
+
+
+def register_resolvers() -> None:
+    """Register the project's OmegaConf resolvers once (safe to call repeatedly)."""
+    if not OmegaConf.has_resolver("roadsfm.wandb_offline"):
+        OmegaConf.register_new_resolver("roadsfm.wandb_offline", wandb_offline)
+
+
+CONFIG_DIR = str(Path(__file__).resolve().parents[2] / "conf")

@@ -1,0 +1,104 @@
+"""The ground plane and the parameter-free homography layer.
+
+Plane in the camera frame at t: N^T P + h = 0, N a unit normal pointing up
+(about (0, -1, 0) for a level camera), h > 0 the camera height (METHOD.md).
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+def _check(x: torch.Tensor, shape: tuple, name: str) -> None:
+    """Raise a ValueError naming `name` unless x.shape matches `shape` (None = any size)."""
+    if x.dim() != len(shape) or any(s is not None and s != d for s, d in zip(shape, x.shape)):
+        raise ValueError(f"{name} must have shape {tuple('B' if s is None else s for s in shape)}, got {tuple(x.shape)}")
+
+
+def rotation_x(angle: torch.Tensor) -> torch.Tensor:
+    """Rotations (B, 3, 3) about the camera x axis (pitch) by angle (B,) radians."""
+    c, s = torch.cos(angle), torch.sin(angle)
+    one, zero = torch.ones_like(angle), torch.zeros_like(angle)
+    return torch.stack([one, zero, zero, zero, c, -s, zero, s, c], dim=-1).reshape(*angle.shape, 3, 3)
+
+
+def rotation_z(angle: torch.Tensor) -> torch.Tensor:
+    """Rotations (B, 3, 3) about the camera z axis (roll) by angle (B,) radians."""
+    c, s = torch.cos(angle), torch.sin(angle)
+    one, zero = torch.ones_like(angle), torch.zeros_like(angle)
+    return torch.stack([c, -s, zero, s, c, zero, zero, zero, one], dim=-1).reshape(*angle.shape, 3, 3)
+
+
+def ground_plane_from_residuals(
+    residuals: torch.Tensor, normal_prior: torch.Tensor, height_prior: float | torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The Ground-CNN's plane: N = R_x(dr) R_z(ds) N_bar, h = h_bar + dh.
+
+    Args:
+        residuals: (B, 3) the network's (dr, ds, dh): pitch and roll in radians, height in metres.
+        normal_prior: (3,) or (B, 3) the calibrated unit normal N_bar in the camera frame.
+        height_prior: the calibrated camera height h_bar in metres (float, () or (B,)).
+
+    Returns:
+        normal (B, 3) unit normals and height (B,) in metres.
+
+    >>> n, h = ground_plane_from_residuals(torch.zeros(1, 3), torch.tensor([0., -1., 0.]), 1.65)
+    >>> n.tolist(), round(h.item(), 4)
+    ([[0.0, -1.0, 0.0]], 1.65)
+    """
+    _check(residuals, (None, 3), "residuals")
+    prior = torch.as_tensor(normal_prior, dtype=residuals.dtype, device=residuals.device)
+    if prior.shape not in ((3,), (residuals.shape[0], 3)):
+        raise ValueError(f"normal_prior must have shape (3,) or (B, 3), got {tuple(prior.shape)}")
+    prior = prior.expand(residuals.shape[0], 3)
+    R = rotation_x(residuals[:, 0]) @ rotation_z(residuals[:, 1])
+    normal = (R @ prior.unsqueeze(-1)).squeeze(-1)
+    height = torch.as_tensor(height_prior, dtype=residuals.dtype, device=residuals.device) + residuals[:, 2]
+    return normal, height
+
+
+def plane_homography(K: torch.Tensor, s_T_t: torch.Tensor, normal: torch.Tensor, height: torch.Tensor) -> torch.Tensor:
+    """The road homography H_{t->s} = K (R - t N^T / h) K^-1, so that p_s ~ H p_t.
+
+    Derivation: a point P of the plane N^T P + h = 0 (camera frame t) satisfies
+    -N^T P / h = 1, hence P_s = R P + t = (R - t N^T / h) P.
+
+    Args:
+        K: (B, 3, 3) intrinsics in pixels (the same camera in both views).
+        s_T_t: (B, 4, 4) T_{t->s}, maps points of frame t into frame s.
+        normal: (B, 3) plane normal N in frame t.
+        height: (B,) plane offset h in frame t (camera height, metres, > 0).
+
+    Returns:
+        (B, 3, 3) homographies mapping pixels of frame t to pixels of frame s.
+
+    >>> K = torch.tensor([[[100., 0, 50], [0, 100, 20], [0, 0, 1]]])
+    >>> T = torch.eye(4)[None]
+    >>> torch.allclose(plane_homography(K, T, torch.tensor([[0., -1, 0]]), torch.tensor([1.5])), torch.eye(3))
+    True
+    """
+    _check(K, (None, 3, 3), "K")
+    batch = K.shape[0]
+    _check(s_T_t, (batch, 4, 4), "s_T_t")
+    _check(normal, (batch, 3), "normal")
+    _check(height, (batch,), "height")
+    R = s_T_t[:, :3, :3]
+    t = s_T_t[:, :3, 3:4]
+    euclidean = R - (t @ normal.unsqueeze(1)) / height.view(batch, 1, 1)
+    return K @ euclidean @ torch.linalg.inv(K)
+
+
+def plane_depth(inv_K: torch.Tensor, normal: torch.Tensor, height: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    """Depth (B, 1, H, W) of the plane N^T P + h = 0 seen through each pixel; inf where the ray misses it.
+
+    For the ray P = z K^-1 p: z = -h / (N^T K^-1 p), valid where positive.
+    """
+    from .warp import pixel_grid  # local import: warp imports nothing from here
+
+    _check(inv_K, (None, 3, 3), "inv_K")
+    height_px, width_px = size
+    rays = inv_K @ pixel_grid(height_px, width_px, inv_K.dtype, inv_K.device).reshape(1, -1, 3).transpose(1, 2)
+    denom = (normal.unsqueeze(1) @ rays).squeeze(1)
+    z = -height.view(-1, 1) / denom
+    z = torch.where(z > 0, z, torch.full_like(z, float("inf")))
+    return z.reshape(-1, 1, height_px, width_px)

@@ -1,0 +1,108 @@
+"""Validation metrics computed during training where the dataset has ground truth.
+
+Depth errors (median and height scaling), ego-motion error, ground-normal error and
+the dense road-homography error, accumulated per image and reduced across processes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import torch
+import torch.nn.functional as F
+from torchmetrics import Metric
+
+from roadsfm.evaluation.depth import MAX_DEPTH, MIN_DEPTH, compute_depth_errors
+from roadsfm.evaluation.homography import homography_grid_error
+from roadsfm.geometry import plane_homography, rotation_angle
+
+DEPTH_KEYS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
+
+
+class TrainingValidationMetrics(Metric):
+    """Sums of per-image errors; `compute()` returns means keyed as logged under `val/`."""
+
+    full_state_update = False
+
+    def __init__(self) -> None:
+        super().__init__()
+        for mode in ("median", "height"):
+            for key in DEPTH_KEYS:
+                self.add_state(f"depth_{mode}_{key}", torch.zeros((), dtype=torch.float64), dist_reduce_fx="sum")
+            self.add_state(f"depth_{mode}_count", torch.zeros((), dtype=torch.float64), dist_reduce_fx="sum")
+        for name in ("pose_t", "pose_r", "normal", "homography"):
+            self.add_state(f"{name}_sum", torch.zeros((), dtype=torch.float64), dist_reduce_fx="sum")
+            self.add_state(f"{name}_count", torch.zeros((), dtype=torch.float64), dist_reduce_fx="sum")
+
+    def _add(self, name: str, values: torch.Tensor) -> None:
+        values = values.detach().double().flatten()
+        values = values[torch.isfinite(values)]
+        setattr(self, f"{name}_sum", getattr(self, f"{name}_sum") + values.sum())
+        setattr(self, f"{name}_count", getattr(self, f"{name}_count") + values.numel())
+
+    def _add_depth(self, mode: str, gt: torch.Tensor, pred: torch.Tensor) -> None:
+        errors = compute_depth_errors(gt, pred)
+        for key in DEPTH_KEYS:
+            name = f"depth_{mode}_{key}"
+            setattr(self, name, getattr(self, name) + float(errors[key]))
+        setattr(self, f"depth_{mode}_count", getattr(self, f"depth_{mode}_count") + 1)
+
+    @torch.no_grad()
+    def update(self, batch: Mapping[str, torch.Tensor], out: Mapping, frame_ids: Sequence[int], camera_height: float):
+        """Accumulate the errors of one validation batch (sample dict of docs/DESIGN.md, outputs of forward)."""
+        has = lambda key: key in batch and bool(torch.as_tensor(batch[key]).any())  # noqa: E731
+        height = out.get("height")
+        if has("has_depth_gt"):
+            raw = out["raw_depth"][0].float()
+            for i in torch.nonzero(batch["has_depth_gt"].flatten()).flatten().tolist():
+                gt = batch["depth_gt"][i, 0].float()
+                pred = raw[i, 0]
+                if pred.shape != gt.shape:
+                    pred = F.interpolate(pred[None, None], size=gt.shape, mode="bilinear", align_corners=False)[0, 0]
+                valid = (gt > MIN_DEPTH) & (gt < MAX_DEPTH)
+                if valid.sum() < 10:
+                    continue
+                g, p = gt[valid], pred[valid]
+                ratio = torch.median(g) / torch.median(p)
+                self._add_depth("median", g, (p * ratio).clamp(MIN_DEPTH, MAX_DEPTH))
+                if height is not None:
+                    metric = p * (camera_height / height[i])
+                    self._add_depth("height", g, metric.clamp(MIN_DEPTH, MAX_DEPTH))
+        if has("has_pose_gt"):
+            sel = batch["has_pose_gt"].flatten().bool()
+            gt_T = batch["pose_gt"][sel, 1:].double()
+            pred_T = out["s_T_t"][sel].double()
+            err = torch.linalg.solve(gt_T, pred_T)
+            self._add("pose_t", (pred_T[..., :3, 3] - gt_T[..., :3, 3]).norm(dim=-1))
+            self._add("pose_r", torch.rad2deg(rotation_angle(err[..., :3, :3])))
+        if height is not None and has("has_plane_gt"):
+            sel = batch["has_plane_gt"].flatten().bool()
+            gt_n = F.normalize(batch["plane_gt"][sel, :3].double(), dim=-1)
+            pred_n = F.normalize(out["normal"][sel].double(), dim=-1)
+            cos = (gt_n * pred_n).sum(-1).clamp(-1.0, 1.0)
+            self._add("normal", torch.rad2deg(torch.arccos(cos)))
+            if has("has_pose_gt"):
+                both = sel & batch["has_pose_gt"].flatten().bool()
+                K = batch["K"][both].double()
+                H_gt = plane_homography(
+                    K, batch["pose_gt"][both, 1].double(), batch["plane_gt"][both, :3].double(), batch["plane_gt"][both, 3].double()
+                )
+                H_pred = plane_homography(K, out["s_T_t"][both, 0].double(), out["normal"][both].double(), height[both].double())
+                masks = batch["road_mask"][both, 0] > 0.5
+                for j in range(H_gt.shape[0]):
+                    if masks[j].any():
+                        self._add("homography", torch.as_tensor(homography_grid_error(H_pred[j], H_gt[j], masks[j])))
+
+    def compute(self) -> dict[str, torch.Tensor]:
+        result = {}
+        for mode in ("median", "height"):
+            count = getattr(self, f"depth_{mode}_count")
+            if count > 0:
+                for key in DEPTH_KEYS:
+                    result[f"depth/{mode}/{key}"] = (getattr(self, f"depth_{mode}_{key}") / count).float()
+        names = {"pose_t": "pose/t_err_m", "pose_r": "pose/r_err_deg", "normal": "ground/normal_err_deg", "homography": "homography/grid_err_px"}
+        for state, key in names.items():
+            count = getattr(self, f"{state}_count")
+            if count > 0:
+                result[key] = (getattr(self, f"{state}_sum") / count).float()
+        return result

@@ -1,0 +1,260 @@
+"""The LightningModule: owns the Depth-, Pose- and Ground-CNN and the optimizer, delegates losses.
+
+E = mu E_p + lambda E_s + xi E_h (METHOD.md). Networks may run under bf16 autocast;
+geometry and losses always run in float32.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, fields
+
+import lightning as L
+import torch
+import torch.nn.functional as F
+from omegaconf import DictConfig, OmegaConf
+
+from roadsfm.geometry import plane_homography, warp_by_depth
+from roadsfm.losses import apply_scale, homography_loss, reprojection_loss, smoothness_loss
+from roadsfm.metrics import TrainingValidationMetrics
+from roadsfm.visualize import log_images, validation_panels
+
+SCALE_MODES = ("height", "none")
+NONFINITE_POLICIES = ("raise", "skip")
+
+
+@dataclass(frozen=True)
+class LossSettings:
+    """The loss weights and options of the `loss` config group (paper Sec. 3.3, METHOD.md)."""
+
+    mu: float = 1.0
+    smoothness: float = 1e-3  # the paper's lambda; the config key is `lambda`
+    xi: float = 0.1
+    alpha: float = 0.85
+    scale_mode: str = "height"
+    automask: bool = True
+
+    def __post_init__(self) -> None:
+        if self.scale_mode not in SCALE_MODES:
+            raise ValueError(f"loss.scale_mode must be one of {SCALE_MODES}, got {self.scale_mode!r}")
+        for name in ("mu", "smoothness", "xi"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                key = "lambda" if name == "smoothness" else name
+                raise ValueError(f"loss.{key} must be a finite number >= 0, got {value!r}")
+        if not 0.0 <= self.alpha <= 1.0:
+            raise ValueError(f"loss.alpha must lie in [0, 1], got {self.alpha!r}")
+
+    @classmethod
+    def from_mapping(cls, cfg: Mapping | None) -> LossSettings:
+        """Build from a config mapping whose smoothness weight is spelled `lambda`, as in the paper."""
+        if cfg is None:
+            return cls()
+        data = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
+        if "lambda" in data:
+            data["smoothness"] = data.pop("lambda")
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown loss option(s) {unknown}; known: {sorted(known - {'smoothness'}) + ['lambda']}")
+        return cls(**data)
+
+
+class RoadSfMModule(L.LightningModule):
+    """Depth-CNN + Pose-CNN + Ground-CNN trained with photometric, smoothness and road-homography losses.
+
+    Args:
+        depth_net: roadsfm.models.DepthNet (image -> 4 disparity scales).
+        pose_net: roadsfm.models.PoseNet (pair -> T_{t->s}).
+        ground_net: roadsfm.models.GroundNet (image -> normal, height), or None for the
+            Monodepth2-equivalent ablation (then xi must be 0 and scale_mode `none`).
+        loss: mapping with mu, lambda, xi, alpha, scale_mode, automask.
+        optimizer: a partial taking the parameters (Hydra `_partial_: true`).
+        scheduler: a partial taking the optimizer, or None.
+        frame_ids: frame offsets of the samples, target first (default [0, -1, 1]).
+        camera_height: h_c, the calibrated camera height in metres used by the scale step.
+        nonfinite: `raise` stops with the step and term named; `skip` skips the batch.
+        log_images_every_n_epochs: how often the first validation batch is drawn into the logger.
+    """
+
+    def __init__(
+        self,
+        depth_net: torch.nn.Module,
+        pose_net: torch.nn.Module,
+        ground_net: torch.nn.Module | None,
+        loss: Mapping | None = None,
+        optimizer: Callable | None = None,
+        scheduler: Callable | None = None,
+        frame_ids: Sequence[int] = (0, -1, 1),
+        camera_height: float = 1.65,
+        nonfinite: str = "raise",
+        log_images_every_n_epochs: int = 1,
+    ) -> None:
+        super().__init__()
+        self.loss_settings = LossSettings.from_mapping(loss)
+        frame_ids = [int(f) for f in frame_ids]
+        if not frame_ids or frame_ids[0] != 0 or len(set(frame_ids)) != len(frame_ids) or len(frame_ids) < 2:
+            raise ValueError(f"frame_ids must start with the target 0 and list distinct source offsets, got {frame_ids}")
+        if nonfinite not in NONFINITE_POLICIES:
+            raise ValueError(f"nonfinite must be one of {NONFINITE_POLICIES}, got {nonfinite!r}")
+        if not camera_height > 0:
+            raise ValueError(f"camera_height must be > 0 metres, got {camera_height!r}")
+        if ground_net is None and (self.loss_settings.xi > 0 or self.loss_settings.scale_mode != "none"):
+            raise ValueError(
+                "without a Ground-CNN (model.ground_net=null) the homography loss and the height scale step are "
+                f"undefined: set loss.xi=0 and loss.scale_mode=none (got xi={self.loss_settings.xi}, "
+                f"scale_mode={self.loss_settings.scale_mode!r})"
+            )
+        self.depth_net = depth_net
+        self.pose_net = pose_net
+        self.ground_net = ground_net
+        self.optimizer_factory = optimizer
+        self.scheduler_factory = scheduler
+        self.frame_ids = frame_ids
+        self.camera_height = float(camera_height)
+        self.nonfinite = nonfinite
+        self.log_images_every_n_epochs = int(log_images_every_n_epochs)
+        self.save_hyperparameters(ignore=["depth_net", "pose_net", "ground_net", "optimizer", "scheduler"])
+        self.val_metrics = TrainingValidationMetrics()
+        # The config that built this module (set by roadsfm.training.build_model), stored in every
+        # checkpoint so that evaluate.py can rebuild the networks from the checkpoint alone.
+        self.build_config: dict | None = None
+
+    # ------------------------------------------------------------------ inference
+    def forward(self, images: torch.Tensor) -> dict[str, torch.Tensor | list[torch.Tensor]]:
+        """Network outputs for frames (B, F, 3, H, W) in [0, 1], target at index 0 (docs/DESIGN.md).
+
+        Returns disp (4 scales), depth (B,1,H,W) metric-scaled as the loss scale mode says,
+        raw_depth (before the scale step), s_T_t (B, F-1, 4, 4), normal (B,3), height (B,).
+        """
+        if images.dim() != 5 or images.shape[1] != len(self.frame_ids) or images.shape[2] != 3:
+            raise ValueError(
+                f"images must have shape (B, {len(self.frame_ids)}, 3, H, W) for frame_ids {self.frame_ids}, "
+                f"got {tuple(images.shape)}"
+            )
+        target = images[:, 0]
+        disps = self.depth_net(target)
+        poses = [
+            self.pose_net.transform(target, images[:, i], source_before_target=fid < 0)
+            for i, fid in enumerate(self.frame_ids)
+            if i > 0
+        ]
+        out: dict = {"disp": disps, "s_T_t": torch.stack([p.float() for p in poses], dim=1)}
+        if self.ground_net is not None:
+            ground = self.ground_net(target)
+            out["normal"], out["height"] = ground["normal"].float(), ground["height"].float()
+        else:
+            out["normal"] = out["height"] = None
+        size = target.shape[-2:]
+        out["raw_depth"] = [self._full_res_depth(d, size) for d in disps]
+        out["depth"] = [self._scaled(d, out["height"]) for d in out["raw_depth"]]
+        return out
+
+    def _full_res_depth(self, disp: torch.Tensor, size) -> torch.Tensor:
+        # Monodepth2 v2: every scale is upsampled to full resolution before warping.
+        disp = disp.float()
+        if disp.shape[-2:] != size:
+            disp = F.interpolate(disp, size=size, mode="bilinear", align_corners=False)
+        return self.depth_net.disp_to_depth(disp)
+
+    def _scaled(self, depth: torch.Tensor, height: torch.Tensor | None) -> torch.Tensor:
+        if self.loss_settings.scale_mode == "none" or height is None:
+            return depth
+        return apply_scale(depth, height, self.camera_height, self.loss_settings.scale_mode)
+
+    # ------------------------------------------------------------------ losses
+    def compute_losses(self, batch: Mapping[str, torch.Tensor], out: Mapping) -> dict[str, torch.Tensor]:
+        """All loss terms in float32 for a batch and the network outputs of `forward`."""
+        s = self.loss_settings
+        with torch.autocast(device_type=self.device.type, enabled=False):
+            images = batch["image"].float()
+            target, sources = images[:, 0], images[:, 1:]
+            K, inv_K = batch["K"].float(), batch["inv_K"].float()
+            n_src = sources.shape[1]
+            photometric, smooth = [], []
+            for scale, (disp, depth) in enumerate(zip(out["disp"], out["depth"])):
+                warped = torch.stack(
+                    [warp_by_depth(sources[:, j], depth, K, inv_K, out["s_T_t"][:, j])[0] for j in range(n_src)], dim=1
+                )
+                loss_p, _ = reprojection_loss(target, warped, sources, alpha=s.alpha, automask=s.automask)
+                photometric.append(loss_p)
+                image_s = target if disp.shape[-2:] == target.shape[-2:] else F.interpolate(
+                    target, size=disp.shape[-2:], mode="area"
+                )
+                smooth.append(smoothness_loss(disp.float(), image_s) / (2**scale))
+            terms = {"photometric": torch.stack(photometric).mean(), "smoothness": torch.stack(smooth).mean()}
+            if self.ground_net is not None:
+                homog, pixels = [], []
+                valid = batch.get("road_mask_valid")
+                for j in range(n_src):
+                    H = plane_homography(K, out["s_T_t"][:, j], out["normal"], out["height"])
+                    loss_h, _, weight = homography_loss(target, sources[:, j], H, batch["road_mask"].float(), valid)
+                    homog.append(loss_h)
+                    pixels.append(weight.sum())
+                terms["homography"] = torch.stack(homog).mean()
+                terms["homography_pixels"] = torch.stack(pixels).mean().detach()
+            else:
+                terms["homography"] = target.new_zeros(())
+            terms["total"] = s.mu * terms["photometric"] + s.smoothness * terms["smoothness"] + s.xi * terms["homography"]
+        return terms
+
+    def _check_finite(self, terms: Mapping[str, torch.Tensor]) -> bool:
+        bad = [name for name, value in terms.items() if not torch.isfinite(value).all()]
+        if not bad:
+            return True
+        message = (
+            f"non-finite loss at global step {self.global_step} (epoch {self.current_epoch}): "
+            + ", ".join(f"{name} = {terms[name].item()}" for name in bad)
+        )
+        if self.nonfinite == "raise":
+            raise FloatingPointError(message + " (set model.nonfinite=skip to skip such batches instead)")
+        self.print(message + ": batch skipped")
+        return False
+
+    # ------------------------------------------------------------------ Lightning hooks
+    def training_step(self, batch, batch_idx):
+        out = self(batch["image_aug"])
+        terms = self.compute_losses(batch, out)
+        if not self._check_finite(terms):
+            return None
+        batch_size = batch["image"].shape[0]
+        self.log("train/loss", terms["total"], prog_bar=True, batch_size=batch_size)
+        for name in ("photometric", "smoothness", "homography"):
+            self.log(f"train/loss/{name}", terms[name], batch_size=batch_size)
+        if "homography_pixels" in terms:
+            self.log("train/homography_pixels", terms["homography_pixels"], batch_size=batch_size)
+        if out["height"] is not None:
+            self.log("train/height", out["height"].mean(), batch_size=batch_size)
+        return terms["total"]
+
+    def validation_step(self, batch, batch_idx):
+        out = self(batch["image"])
+        terms = self.compute_losses(batch, out)
+        batch_size = batch["image"].shape[0]
+        self.log("val/loss", terms["total"], prog_bar=True, batch_size=batch_size, sync_dist=True)
+        for name in ("photometric", "smoothness", "homography"):
+            self.log(f"val/loss/{name}", terms[name], batch_size=batch_size, sync_dist=True)
+        self.val_metrics.update(batch, out, self.frame_ids, self.camera_height)
+        if batch_idx == 0 and self.current_epoch % max(self.log_images_every_n_epochs, 1) == 0:
+            panels = validation_panels(batch, out)
+            for logger in self.loggers:
+                log_images(logger, "val", panels, step=self.global_step)
+
+    def on_validation_epoch_end(self) -> None:
+        for name, value in self.val_metrics.compute().items():
+            self.log(f"val/{name}", value, sync_dist=False)
+        self.val_metrics.reset()
+
+    def on_save_checkpoint(self, checkpoint: dict) -> None:
+        if self.build_config is not None:
+            checkpoint["roadsfm_config"] = self.build_config
+
+    def configure_optimizers(self):
+        if self.optimizer_factory is None:
+            raise ValueError("no optimizer configured: pass optimizer=<partial taking the parameters> (conf/optim)")
+        optimizer = self.optimizer_factory(params=self.parameters())
+        if self.scheduler_factory is None:
+            return optimizer
+        scheduler = self.scheduler_factory(optimizer=optimizer)
+        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "epoch"}}

@@ -1,0 +1,70 @@
+"""The training job behind train.py: build everything from the config, fit, finish the loggers."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import hydra
+import lightning as L
+from omegaconf import DictConfig, OmegaConf
+
+from roadsfm.checkpoint import check_compatible, load_checkpoint
+
+log = logging.getLogger(__name__)
+
+
+def instantiate_group(cfg: DictConfig | None) -> list:
+    """Instantiate every `_target_` entry of a dict-of-configs group (callbacks, loggers)."""
+    if not cfg:
+        return []
+    return [hydra.utils.instantiate(entry) for entry in cfg.values() if entry is not None and "_target_" in entry]
+
+
+def build_model(cfg: DictConfig):
+    """The LightningModule from cfg.model, cfg.loss and cfg.optim (the resolved config is kept for checkpoints)."""
+    model = hydra.utils.instantiate(
+        cfg.model, loss=cfg.loss, optimizer=cfg.optim.optimizer, scheduler=cfg.optim.get("scheduler")
+    )
+    model.build_config = {
+        key: OmegaConf.to_container(cfg[key], resolve=True) for key in ("model", "loss", "optim") if key in cfg
+    }
+    model.build_config["camera_height"] = float(cfg.camera_height)
+    return model
+
+
+def finish_wandb(loggers) -> None:
+    """Close wandb runs so that each multirun job is a run of its own."""
+    from lightning.pytorch.loggers import WandbLogger
+
+    if any(isinstance(lg, WandbLogger) for lg in loggers):
+        import wandb
+
+        wandb.finish()
+
+
+def train(cfg: DictConfig) -> dict[str, float]:
+    """Fit the model described by `cfg`; returns the final logged metrics as floats."""
+    if cfg.get("seed") is not None:
+        L.seed_everything(cfg.seed, workers=True)
+    datamodule = hydra.utils.instantiate(cfg.data)
+    model = build_model(cfg)
+    ckpt_path = cfg.get("ckpt_path")
+    if ckpt_path:
+        check_compatible(model, load_checkpoint(ckpt_path), ckpt_path)
+    loggers = instantiate_group(cfg.get("logger"))
+    callbacks = instantiate_group(cfg.get("callbacks"))
+    trainer: L.Trainer = hydra.utils.instantiate(cfg.trainer, logger=loggers or False, callbacks=callbacks)
+    for lg in loggers:
+        lg.log_hyperparams(OmegaConf.to_container(cfg, resolve=True))
+    try:
+        trainer.fit(model, datamodule=datamodule, ckpt_path=ckpt_path)
+        if cfg.get("test"):
+            trainer.test(model, datamodule=datamodule, ckpt_path="best")
+    finally:
+        finish_wandb(loggers)
+    metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}
+    checkpoint_cb = trainer.checkpoint_callback
+    if checkpoint_cb is not None and trainer.is_global_zero:
+        log.info("best checkpoint: %s; last: %s", checkpoint_cb.best_model_path, Path(checkpoint_cb.dirpath or ".") / "last.ckpt")
+    return metrics
