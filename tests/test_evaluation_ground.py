@@ -1,0 +1,77 @@
+"""Ground-normal evaluation: the angle metric, RANSAC planes from depth, and the calibrated KITTI road plane."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from roadsfm.evaluation.ground import (
+    fit_plane_ransac,
+    ground_normal_errors,
+    normal_angle_deg,
+    plane_from_calibration,
+    plane_from_depth,
+)
+from roadsfm.geometry import kitti_like_intrinsics, plane_depth
+
+ROAD_CALIB = Path(__file__).parent / "fixtures" / "kitti_road" / "um_000000.txt"
+
+
+def tilted(deg: float) -> np.ndarray:
+    a = np.radians(deg)
+    return np.array([0.0, -np.cos(a), np.sin(a)])
+
+
+def test_angle_between_normals_in_degrees():
+    assert normal_angle_deg(tilted(2.0), np.array([0.0, -1.0, 0.0]))[0] == pytest.approx(2.0)
+    # normals need not be unit length
+    assert normal_angle_deg(np.array([[0.0, -3.0, 0.0]]), np.array([[0.0, -1.0, 0.0]]))[0] == pytest.approx(0.0, abs=1e-6)
+
+
+def test_errors_skip_frames_without_gt():
+    gt = np.array([[0.0, -1.0, 0.0], [np.nan] * 3, [0.0, -1.0, 0.0]])
+    pred = np.stack([tilted(1.0), tilted(5.0), tilted(3.0)])
+    assert ground_normal_errors(pred, gt) == pytest.approx({"mean_deg": 2.0, "median_deg": 2.0, "frames": 2})
+
+
+def _plane_scene(outlier_fraction: float, seed: int = 0):
+    """Depth (H, W) of the plane with normal tilted(1.5 deg), h = 1.6, and some road pixels lifted 0.5..2 m."""
+    import torch
+
+    K = kitti_like_intrinsics(320, 96)
+    n, h = tilted(1.5), 1.6
+    depth = plane_depth(torch.tensor(np.linalg.inv(K))[None], torch.tensor(n)[None], torch.tensor([h]), (96, 320))[0, 0].numpy()
+    mask = np.isfinite(depth) & (depth < 40)
+    depth = np.where(mask, depth, 0.0)
+    rng = np.random.default_rng(seed)
+    lifted = mask & (rng.random(depth.shape) < outlier_fraction)
+    depth[lifted] *= rng.uniform(0.5, 0.8, lifted.sum())  # points well off the plane
+    return depth, mask, K, n, h
+
+
+def test_ransac_plane_from_depth_recovers_the_plane_despite_outliers():
+    depth, mask, K, n, h = _plane_scene(0.25)
+    plane = plane_from_depth(depth, mask, K)
+    assert plane is not None
+    assert normal_angle_deg(plane[0], n)[0] < 0.05 and plane[1] == pytest.approx(h, abs=0.01)
+
+
+def test_frame_with_inlier_ratio_below_0_6_is_discarded():
+    depth, mask, K, _, _ = _plane_scene(0.5)
+    assert plane_from_depth(depth, mask, K) is None
+
+
+def test_fitted_normal_points_up_with_positive_height():
+    rng = np.random.default_rng(0)
+    pts = np.column_stack([rng.uniform(-5, 5, 300), np.full(300, 1.7), rng.uniform(5, 30, 300)])
+    n, h, ratio = fit_plane_ransac(pts)
+    assert n[1] == pytest.approx(-1.0) and h == pytest.approx(1.7) and ratio == 1.0
+
+
+def test_kitti_road_calibration_gives_a_level_plane_1_6_m_below():
+    n, h = plane_from_calibration(ROAD_CALIB)
+    assert 1.55 < h < 1.70
+    assert normal_angle_deg(n, np.array([0.0, -1.0, 0.0]))[0] < 2.0
+    assert np.linalg.norm(n) == pytest.approx(1.0)
