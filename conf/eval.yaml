@@ -3,7 +3,7 @@ defaults:
   - _self_
   - paths: default
   - data: synthetic
-  - logger: null
+  - logger: null   # logger=wandb also logs the tables and figures to wandb
   - hydra: default
 
 task_name: evaluate
@@ -20,3 +20,4 @@ precision: 32   # 32 or bf16 (networks only; geometry stays float32)
 vo_sequences: null        # null: the dataset's test sequences (KITTI odometry: 09, 10)
 homography_pairs: null    # path of a pairs file written by `python -m roadsfm.evaluation.pairs`; null: built and cached
 max_frames: null          # cap frames per sequence (quick looks)
+progress: true            # progress bars over long sequences

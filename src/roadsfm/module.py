@@ -11,12 +11,13 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, fields
 
 import lightning as L
+from lightning.pytorch.utilities import rank_zero_warn
 import torch
 import torch.nn.functional as F
 from omegaconf import DictConfig, OmegaConf
 
 from roadsfm.geometry import plane_homography, warp_by_depth
-from roadsfm.losses import apply_scale, homography_loss, reprojection_loss, smoothness_loss
+from roadsfm.losses import apply_scale, homography_loss, identity_error, reprojection_loss, smoothness_loss
 from roadsfm.metrics import TrainingValidationMetrics
 from roadsfm.visualize import log_images, validation_panels
 
@@ -115,7 +116,16 @@ class RoadSfMModule(L.LightningModule):
         self.camera_height = float(camera_height)
         self.nonfinite = nonfinite
         self.log_images_every_n_epochs = int(log_images_every_n_epochs)
-        self.save_hyperparameters(ignore=["depth_net", "pose_net", "ground_net", "optimizer", "scheduler"])
+        # plain types only: checkpoints must load with torch.load(weights_only=True)
+        self.save_hyperparameters(
+            {
+                "loss": {f.name: getattr(self.loss_settings, f.name) for f in fields(LossSettings)},
+                "frame_ids": frame_ids,
+                "camera_height": self.camera_height,
+                "nonfinite": nonfinite,
+                "ground_net": ground_net is not None,
+            }
+        )
         self.val_metrics = TrainingValidationMetrics()
         # The config that built this module (set by roadsfm.training.build_model), stored in every
         # checkpoint so that evaluate.py can rebuild the networks from the checkpoint alone.
@@ -151,6 +161,26 @@ class RoadSfMModule(L.LightningModule):
         out["depth"] = [self._scaled(d, out["height"]) for d in out["raw_depth"]]
         return out
 
+    @torch.no_grad()
+    def predict(self, target: torch.Tensor, source: torch.Tensor | None = None, source_before_target: bool = True) -> dict:
+        """Inference on target frames (B, 3, H, W) in [0, 1] and optionally their source frames.
+
+        Returns depth (B, 1, H, W) in metres where a Ground-CNN gives the scale (D * h_c / h_t, whatever
+        the training scale mode), raw_depth (the network's D), normal (B, 3) and height (B,) or None,
+        and s_T_t (B, 4, 4) T_{t->s} when a source is given.
+        """
+        raw = self._full_res_depth(self.depth_net(target)[0], target.shape[-2:])
+        out: dict = {"raw_depth": raw, "normal": None, "height": None, "s_T_t": None}
+        if self.ground_net is not None:
+            ground = self.ground_net(target)
+            out["normal"], out["height"] = ground["normal"].float(), ground["height"].float()
+            out["depth"] = apply_scale(raw, out["height"], self.camera_height, "height")
+        else:
+            out["depth"] = raw
+        if source is not None:
+            out["s_T_t"] = self.pose_net.transform(target, source, source_before_target=source_before_target).float()
+        return out
+
     def _full_res_depth(self, disp: torch.Tensor, size) -> torch.Tensor:
         # Monodepth2 v2: every scale is upsampled to full resolution before warping.
         disp = disp.float()
@@ -173,11 +203,15 @@ class RoadSfMModule(L.LightningModule):
             K, inv_K = batch["K"].float(), batch["inv_K"].float()
             n_src = sources.shape[1]
             photometric, smooth = [], []
+            # the unwarped sources' error does not depend on the scale: computed once, not once per scale
+            identity = identity_error(target, sources, s.alpha) if s.automask else None
             for scale, (disp, depth) in enumerate(zip(out["disp"], out["depth"])):
                 warped = torch.stack(
                     [warp_by_depth(sources[:, j], depth, K, inv_K, out["s_T_t"][:, j])[0] for j in range(n_src)], dim=1
                 )
-                loss_p, _ = reprojection_loss(target, warped, sources, alpha=s.alpha, automask=s.automask)
+                loss_p, _ = reprojection_loss(
+                    target, warped, sources, alpha=s.alpha, automask=s.automask, identity=identity
+                )
                 photometric.append(loss_p)
                 image_s = target if disp.shape[-2:] == target.shape[-2:] else F.interpolate(
                     target, size=disp.shape[-2:], mode="area"
@@ -209,7 +243,7 @@ class RoadSfMModule(L.LightningModule):
         )
         if self.nonfinite == "raise":
             raise FloatingPointError(message + " (set model.nonfinite=skip to skip such batches instead)")
-        self.print(message + ": batch skipped")
+        rank_zero_warn(message + ": batch skipped")
         return False
 
     # ------------------------------------------------------------------ Lightning hooks

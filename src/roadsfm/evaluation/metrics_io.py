@@ -76,3 +76,13 @@ def read_metrics_json(path: str | os.PathLike) -> dict:
     """Read a metrics.json written by `write_metrics_json`."""
     with open(path) as fh:
         return json.load(fh)
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
+    """Write a text file through a temporary sibling and os.replace (never half-written)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+    return path

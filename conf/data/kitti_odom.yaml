@@ -1,0 +1,19 @@
+# KITTI odometry sequences (VO): data.root=/path/to/kitti_odometry/dataset data.splits_dir=/path/to/monodepth2/splits
+_target_: roadsfm.data.datamodule.KittiOdometryDataModule
+root: ???
+splits_dir: ???
+split: odom
+test_file: test_files_09.txt
+camera: color
+height: 192
+width: 640
+batch_size: 8
+eval_batch_size: null
+num_workers: 4
+persistent_workers: true
+frame_ids: [0, -1, 1]
+color_augment: true
+flip_augment: true
+missing_mask: error   # error | skip_homography
+val_depth: false
+seed: ${seed}

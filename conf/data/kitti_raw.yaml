@@ -1,0 +1,19 @@
+# KITTI raw drives (depth): data.root=/path/to/kitti_raw data.splits_dir=/path/to/monodepth2/splits
+_target_: roadsfm.data.datamodule.KittiRawDataModule
+root: ???
+splits_dir: ???
+split: eigen_zhou
+test_split: eigen
+image_ext: auto
+height: 192
+width: 640
+batch_size: 8
+eval_batch_size: null
+num_workers: 4
+persistent_workers: true
+frame_ids: [0, -1, 1]
+color_augment: true
+flip_augment: true
+missing_mask: error   # error | skip_homography
+val_depth: true
+seed: ${seed}

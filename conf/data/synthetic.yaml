@@ -1,0 +1,20 @@
+# The embedded procedural road world (KITTI odometry layout, exact GT). Generated on first use
+# into ${paths.data_dir}/synthetic/<preset>-<hash>/ and never regenerated once complete.
+# data.root=DIR reads a world that `python -m roadsfm.data.synthetic --out DIR` wrote.
+_target_: roadsfm.data.datamodule.SyntheticDataModule
+root: ${paths.data_dir}/synthetic
+preset: default
+world: {}
+generate: true
+height: 192
+width: 640
+batch_size: 8
+eval_batch_size: null
+num_workers: 2
+persistent_workers: true
+frame_ids: [0, -1, 1]
+color_augment: true
+flip_augment: true
+missing_mask: error   # error | skip_homography
+val_depth: true
+seed: ${seed}

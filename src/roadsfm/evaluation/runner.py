@@ -1,0 +1,514 @@
+"""The evaluation job behind evaluate.py: the paper's four evaluations, tables, metrics.json, figures.
+
+One pass over each test sequence (frames t-1, t) gives everything the model is scored on:
+depth, the chained ego-motion, the ground plane and the road homography H_{t->t-1}.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import hydra
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+from torch.utils.data import DataLoader
+from tqdm.auto import tqdm
+
+from roadsfm.checkpoint import check_compatible, load_checkpoint
+from roadsfm.data.dataset import FrameTupleDataset
+from roadsfm.data.io import read_image, read_mask, read_velodyne
+from roadsfm.data.kitti.depth import eigen_gt_depth
+from roadsfm.data.kitti.odometry import KittiOdometryLayout
+from roadsfm.data.kitti.raw import KittiRawLayout
+from roadsfm.data.splits import SplitEntry
+from roadsfm.geometry import plane_homography, resize_intrinsics
+
+from . import report
+from .baselines import OrbVisualOdometry, estimate_road_homography
+from .depth import DEPTH_METRICS, eigen_image_errors
+from .ground import ground_normal_errors, plane_from_depth
+from .homography import dense_homography_error
+from .metrics_io import set_metric, write_metrics_json
+from .odometry import ALIGN_MODES, chain_relative_poses, kitti_odometry_errors
+from .pairs import build_homography_pairs, load_pairs, save_pairs, score_on_pairs
+
+log = logging.getLogger(__name__)
+
+EVALUATIONS = ("depth", "vo", "homography", "ground")
+# KITTI's odometry test sequences (the paper's Table 2)
+KITTI_VO_SEQUENCES = ("09", "10")
+
+
+# ---------------------------------------------------------------------------- model
+def load_model(ckpt_path: str | Path, camera_height: float | None = None):
+    """Rebuild the RoadSfMModule a checkpoint was trained with (its stored config) and load its weights."""
+    checkpoint = load_checkpoint(ckpt_path)
+    config = checkpoint.get("roadsfm_config")
+    if config is None:
+        raise ValueError(
+            f"checkpoint {ckpt_path} carries no roadsfm_config: it was not written by this project's train.py"
+        )
+    cfg = OmegaConf.create(config)
+    model = hydra.utils.instantiate(cfg.model, loss=cfg.loss, optimizer=None, scheduler=None)
+    check_compatible(model, checkpoint, ckpt_path)
+    model.load_state_dict(checkpoint["state_dict"])
+    if camera_height is not None:
+        model.camera_height = float(camera_height)
+    return model.eval()
+
+
+def _homography_to_native(H: np.ndarray, native: tuple[int, int], work: tuple[int, int]) -> np.ndarray:
+    """A homography between working-resolution pixels expressed between native pixels (DESIGN.md resize rule)."""
+    (h0, w0), (h, w) = native, work
+    sx, sy = w / w0, h / h0
+    A = np.array([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5], [0.0, 0.0, 1.0]])
+    return np.linalg.inv(A) @ H @ A
+
+
+# ---------------------------------------------------------------------------- sequence pass
+@dataclass
+class SequencePrediction:
+    """What a model predicts over frames 1..N-1 of a sequence (frame 0 has no predecessor)."""
+
+    frames: list[int]
+    rel_poses: np.ndarray  # (N-1, 4, 4) T_{t->t-1}
+    normals: np.ndarray | None  # (N-1, 3)
+    heights: np.ndarray | None  # (N-1,)
+    homographies: dict[int, np.ndarray] = field(default_factory=dict)  # frame t -> H_{t->t-1}, native pixels
+    depth_rows: dict[str, list] = field(default_factory=lambda: {"median": [], "height": []})
+    ratios: dict[str, list] = field(default_factory=lambda: {"median": [], "height": []})
+    depth_examples: list = field(default_factory=list)
+
+
+def _sequence_dataset(layout, seq: str, frames: list[int], size, load_depth: bool) -> FrameTupleDataset:
+    entries = [SplitEntry(folder=seq, frame=f, side="l") for f in frames]
+    return FrameTupleDataset(
+        layout, entries, size[0], size[1], frame_ids=(0, -1), train=False, load_depth=False,
+        missing_mask="skip_homography",
+    )
+
+
+def predict_sequence(model, layout, seq: str, frames: list[int], size, batch_size: int, precision: str,
+                     gt_depth_fn=None, keep_examples: int = 3, progress: bool = True) -> SequencePrediction:
+    """Run `model` over consecutive pairs (t-1, t) of `frames` (t >= 1) and score depth on the fly."""
+    dataset = _sequence_dataset(layout, seq, frames, size, load_depth=False)
+    loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=0)
+    native = None
+    rel, normals, heights = [], [], []
+    pred = SequencePrediction(frames=list(frames), rel_poses=np.zeros((0, 4, 4)), normals=None, heights=None)
+    autocast = torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16")
+    bar = tqdm(total=len(dataset), desc=f"sequence {seq}", disable=not progress, leave=False)
+    for batch in loader:
+        with autocast:
+            out = model.predict(batch["image"][:, 0], batch["image"][:, 1], source_before_target=True)
+        rel.append(out["s_T_t"].double().numpy())
+        if out["normal"] is not None:
+            normals.append(out["normal"].double().numpy())
+            heights.append(out["height"].double().numpy())
+            H = plane_homography(batch["K"].double(), out["s_T_t"].double(), out["normal"].double(), out["height"].double())
+        for k in range(batch["image"].shape[0]):
+            index = int(batch["index"][k])
+            frame = frames[index]
+            if native is None:
+                native = read_image(layout.image_path(seq, frame, "l")).shape[:2]
+            if out["normal"] is not None:
+                pred.homographies[frame] = _homography_to_native(H[k].numpy(), native, size)
+            if gt_depth_fn is not None:
+                gt = gt_depth_fn(seq, frame)
+                if gt is not None:
+                    _score_depth(pred, gt, out, k, model)
+                    if len(pred.depth_examples) < keep_examples and index % max(len(frames) // keep_examples, 1) == 0:
+                        image = (batch["image"][k, 0].permute(1, 2, 0).numpy() * 255).astype(np.uint8)
+                        pred.depth_examples.append((image, out["depth"][k, 0].float().numpy()))
+        bar.update(batch["image"].shape[0])
+    bar.close()
+    pred.rel_poses = np.concatenate(rel)
+    if normals:
+        pred.normals, pred.heights = np.concatenate(normals), np.concatenate(heights)
+    return pred
+
+
+def _score_depth(pred: SequencePrediction, gt: np.ndarray, out: dict, k: int, model) -> None:
+    modes = {"median": out["raw_depth"][k, 0]}
+    if out["height"] is not None:
+        modes["height"] = out["depth"][k, 0]
+    for mode, depth in modes.items():
+        try:
+            errors, ratio = eigen_image_errors(gt, depth.float().numpy(), scale_mode=mode)
+        except ValueError:  # no valid GT pixel in the crop
+            continue
+        pred.depth_rows[mode].append([errors[m] for m in DEPTH_METRICS])
+        pred.ratios[mode].append(ratio)
+
+
+def _depth_summary(rows: list, ratios: list) -> dict | None:
+    if not rows:
+        return None
+    mean = np.mean(np.asarray(rows), axis=0)
+    out = {m: float(v) for m, v in zip(DEPTH_METRICS, mean)}
+    out.update(images=len(rows), ratio_median=float(np.median(ratios)), ratio_std=float(np.std(ratios)))
+    return out
+
+
+# ---------------------------------------------------------------------------- data access
+class EvaluationData:
+    """Uniform access to the test data of a DataModule: sequences, native frames, masks and GT."""
+
+    def __init__(self, datamodule, cfg: DictConfig) -> None:
+        self.dm = datamodule
+        self.size = (int(datamodule.height), int(datamodule.width))
+        self.kind = type(datamodule).__name__
+        datamodule.prepare_data()
+        if self.kind == "SyntheticDataModule":
+            world = datamodule._resolve_world()
+            self.layout = KittiOdometryLayout(world / "odometry")
+            self.sequences = [str(s) for s in datamodule.world_info()["splits"]["test"]]
+        elif self.kind == "KittiOdometryDataModule":
+            self.layout = KittiOdometryLayout(datamodule.root, camera=datamodule.camera)
+            self.sequences = list(KITTI_VO_SEQUENCES)
+        elif self.kind == "KittiRawDataModule":
+            self.layout = KittiRawLayout(datamodule.root, image_ext=datamodule.image_ext)
+            self.sequences = []
+        else:
+            raise ValueError(f"evaluate.py does not know the data module {self.kind}")
+        if cfg.get("vo_sequences"):
+            self.sequences = [str(s) for s in cfg.vo_sequences]
+        self.mask_rule = datamodule.mask_rule
+        self.max_frames = cfg.get("max_frames")
+
+    @property
+    def is_odometry(self) -> bool:
+        return isinstance(self.layout, KittiOdometryLayout)
+
+    def frames(self, seq: str) -> list[int]:
+        """Frame indices 0..N-1 of a sequence (capped by max_frames)."""
+        folder = self.layout.image_path(seq, 0, "l").parent
+        if not folder.is_dir():
+            raise FileNotFoundError(f"sequence {seq}: image folder {folder} does not exist")
+        n = len([p for p in folder.iterdir() if p.suffix in (".png", ".jpg")])
+        if self.max_frames:
+            n = min(n, int(self.max_frames))
+        return list(range(n))
+
+    def image(self, seq: str, frame: int) -> np.ndarray:
+        return read_image(self.layout.image_path(seq, frame, "l"))
+
+    def road_mask(self, seq: str, frame: int) -> np.ndarray | None:
+        path = self.mask_rule.mask_path(self.layout.image_path(seq, frame, "l"), self.layout.root)
+        return read_mask(path) > 0 if path.is_file() else None
+
+    def gt_depth(self, seq: str, frame: int) -> np.ndarray | None:
+        if self.is_odometry:
+            path = self.layout.depth_path(seq, frame, "l")
+            return self.layout.load_depth_native(seq, frame, "l") if path.is_file() else None
+        velo = self.layout.velodyne_path(seq, frame)
+        if not velo.is_file():
+            return None
+        return eigen_gt_depth(self.layout.calib(seq, "l"), read_velodyne(velo), self.image(seq, frame).shape[:2])
+
+    def gt_poses(self, seq: str) -> np.ndarray | None:
+        return self.layout.poses(seq, "l")
+
+    def gt_planes(self, seq: str) -> np.ndarray | None:
+        return self.layout.planes(seq, "l") if self.is_odometry else None
+
+    def native_K(self, seq: str) -> np.ndarray:
+        return np.asarray(self.layout.intrinsics(seq, "l"), dtype=np.float64)
+
+
+# ---------------------------------------------------------------------------- the job
+def evaluate(cfg: DictConfig) -> dict:
+    """Run the evaluations named in cfg.evaluations; write metrics.json, report.md and figures."""
+    out_dir = Path(cfg.paths.output_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    wanted = [str(e) for e in cfg.evaluations]
+    unknown = sorted(set(wanted) - set(EVALUATIONS))
+    if unknown:
+        raise ValueError(f"evaluations {unknown} unknown; choose from {list(EVALUATIONS)}")
+    if cfg.precision not in (32, "32", "bf16"):
+        raise ValueError(f"precision must be 32 or bf16, got {cfg.precision!r}")
+    torch.manual_seed(int(cfg.seed))
+    model = load_model(cfg.ckpt_path, cfg.camera_height) if cfg.get("ckpt_path") else None
+    ablation = load_model(cfg.ablation_ckpt_path, cfg.camera_height) if cfg.get("ablation_ckpt_path") else None
+    if model is None:
+        log.info("no ckpt_path: evaluating the classical baselines alone")
+    data = EvaluationData(hydra.utils.instantiate(cfg.data), cfg)
+    metrics: dict = {}
+    figures: list[Path] = []
+    precision = str(cfg.precision)
+    progress = bool(cfg.get("progress", True))
+
+    if not data.is_odometry:  # KITTI raw: Eigen depth (and ground from lidar) over the test split
+        if model is not None and ("depth" in wanted or "ground" in wanted):
+            _evaluate_raw(model, data, cfg, metrics, figures, out_dir, wanted, precision, progress)
+    for seq in data.sequences:
+        _evaluate_sequence(seq, model, ablation, data, cfg, metrics, figures, out_dir, wanted, precision, progress)
+
+    for private in [k for k in metrics if k.startswith("_")]:
+        metrics.pop(private)  # per-image accumulators of the pooled means
+    tables = report.format_tables(metrics)
+    write_metrics_json(out_dir / "metrics.json", metrics)
+    _write_report(out_dir / "report.md", cfg, tables, figures, out_dir)
+    print(tables)
+    _log_to_wandb(cfg, metrics, figures)
+    return metrics
+
+
+def _evaluate_sequence(seq, model, ablation, data, cfg, metrics, figures, out_dir, wanted, precision, progress):
+    frames = data.frames(seq)
+    if len(frames) < 2:
+        raise ValueError(f"sequence {seq} has {len(frames)} frame(s): nothing to evaluate")
+    gt_poses = data.gt_poses(seq)
+    gt_planes = data.gt_planes(seq)
+    K_native = data.native_K(seq)
+    want_depth = "depth" in wanted and model is not None
+    preds = {}
+    for name, net in (("ours", model), ("monodepth2", ablation)):
+        if net is not None:
+            preds[name] = predict_sequence(
+                net, data.layout, seq, frames[1:], data.size, int(cfg.batch_size), precision,
+                gt_depth_fn=data.gt_depth if (want_depth and name == "ours") else None, progress=progress,
+            )
+    # depth: accumulated over all test sequences
+    if want_depth and "ours" in preds:
+        _merge_depth(metrics, preds["ours"])
+        if preds["ours"].depth_examples:
+            images, depths = zip(*preds["ours"].depth_examples)
+            figures.append(report.plot_depth_maps(list(images), list(depths), out_dir / f"depth_{seq}.png"))
+    if "vo" in wanted and gt_poses is not None:
+        _evaluate_vo(seq, preds, data, frames, gt_poses[frames[0]: frames[-1] + 1], K_native, metrics, figures, out_dir, progress)
+    if "homography" in wanted:
+        _evaluate_homography(seq, preds.get("ours"), data, frames, gt_poses, gt_planes, K_native, cfg, metrics, figures, out_dir, progress)
+    if "ground" in wanted and "ours" in preds and preds["ours"].normals is not None:
+        _evaluate_ground(seq, preds["ours"], data, gt_planes, K_native, metrics, figures, out_dir)
+
+
+def _merge_depth(metrics: dict, pred: SequencePrediction) -> None:
+    store = metrics.setdefault("_depth_rows", {"median": ([], []), "height": ([], [])})
+    for mode in ("median", "height"):
+        store[mode][0].extend(pred.depth_rows[mode])
+        store[mode][1].extend(pred.ratios[mode])
+        summary = _depth_summary(*store[mode])
+        if summary is not None:
+            metrics.setdefault("depth", {})[mode] = summary
+
+
+def _evaluate_vo(seq, preds, data, frames, gt, K_native, metrics, figures, out_dir, progress):
+    trajectories = {}
+    for name, pred in preds.items():
+        poses = chain_relative_poses(pred.rel_poses, direction="prev_T_t")
+        trajectories[name] = poses
+        aligns = ALIGN_MODES if name == "ours" else ("scale", "7dof")
+        for align in aligns:
+            result = kitti_odometry_errors(gt, poses, align=align)
+            key = f"vo.{seq}.{align}" if name == "ours" else f"vo.{seq}.{name}.{align}"
+            set_metric(metrics, key, _vo_entry(result))
+    orb = OrbVisualOdometry(K_native).run(
+        (data.image(seq, f) for f in frames), progress=None
+    )
+    trajectories["orb_vo"] = orb.poses
+    for align in ("scale", "7dof"):
+        set_metric(metrics, f"vo.{seq}.orb_vo.{align}", _vo_entry(kitti_odometry_errors(gt, orb.poses, align=align)))
+    aligned = {}
+    from .odometry import align_trajectory
+
+    for name, poses in trajectories.items():
+        aligned[name if name != "ours" else "ours (metric)"] = poses if name == "ours" else align_trajectory(gt, poses, "scale")[0]
+    figures.append(report.plot_trajectories(gt, aligned, out_dir / f"trajectory_{seq}.png", title=f"sequence {seq}"))
+
+
+def _vo_entry(result: dict) -> dict:
+    keys = ("t_err", "r_err", "ate", "segments", "scale", "note")
+    return {k: result.get(k) for k in keys if k in result}
+
+
+def _frame_stream(data, seq, frames) -> Iterator[tuple[str, np.ndarray, np.ndarray]]:
+    for f in frames:
+        mask = data.road_mask(seq, f)
+        if mask is None:
+            continue
+        yield str(f), data.image(seq, f), mask
+
+
+def _evaluate_homography(seq, pred, data, frames, gt_poses, gt_planes, K_native, cfg, metrics, figures, out_dir, progress):
+    pairs_path = Path(cfg.homography_pairs) if cfg.get("homography_pairs") else out_dir / f"homography_pairs_{seq}.npz"
+    if pairs_path.is_file():
+        pairs = load_pairs(pairs_path)
+    else:
+        pairs = build_homography_pairs(_frame_stream(data, seq, frames))
+        save_pairs(pairs_path, pairs)
+    if not pairs:
+        set_metric(metrics, f"homography.note_{seq}", "no validation pair passed the selection (50 inliers, spread)")
+        return
+    methods: dict[str, list] = {"orb": [], "sift": []}
+    if pred is not None:
+        methods["ours"] = [pred.homographies.get(int(p.target)) for p in pairs]
+    for p in pairs:
+        t, s = int(p.target), int(p.source)
+        image_t, image_s, mask_t = data.image(seq, t), data.image(seq, s), data.road_mask(seq, t)
+        for method in ("orb", "sift"):
+            methods[method].append(estimate_road_homography(image_t, image_s, mask_t, data.road_mask(seq, s), method=method).H)
+    per_pair = {}
+    for method, Hs in methods.items():
+        entry, errors = score_on_pairs(pairs, Hs)
+        per_pair[method] = errors
+        if gt_poses is not None and gt_planes is not None:
+            dense = []
+            for p, H in zip(pairs, Hs):
+                if H is None:
+                    continue
+                H_gt = _gt_homography(gt_poses, gt_planes, int(p.target), int(p.source), K_native)
+                dense.append(dense_homography_error(H, H_gt, data.road_mask(seq, int(p.target))))
+            entry["dense_px"] = float(np.mean(dense)) if dense else None
+        _accumulate(metrics, f"homography.{method}", entry)
+    first = pairs[0]
+    t, s = int(first.target), int(first.source)
+    Hs = {m: H[0] for m, H in methods.items() if H[0] is not None}
+    figures.append(report.plot_homography_points(data.image(seq, s), first.pts_t, first.pts_s, Hs, out_dir / f"homography_points_{seq}.png"))
+    figures.append(report.plot_homography_error_maps(data.image(seq, t), data.image(seq, s), data.road_mask(seq, t), Hs, out_dir / f"homography_error_{seq}.png"))
+    figures.append(report.plot_reprojection_errors(per_pair, out_dir / f"homography_reprojection_{seq}.png"))
+
+
+def _accumulate(metrics: dict, key: str, entry: dict) -> None:
+    """Pairs of several sequences are pooled: means weighted by pair counts, medians of the last sequence."""
+    from .metrics_io import get_metric
+
+    old = get_metric(metrics, key)
+    if old is None:
+        set_metric(metrics, key, entry)
+        return
+    n_old, n_new = old["pairs"], entry["pairs"]
+    merged = dict(entry)
+    merged["pairs"] = n_old + n_new
+    for k in ("mean_px", "median_px", "dense_px"):
+        if old.get(k) is not None and entry.get(k) is not None:
+            merged[k] = (old[k] * n_old + entry[k] * n_new) / (n_old + n_new)
+    merged["failures"] = old.get("failures", 0) + entry.get("failures", 0)
+    set_metric(metrics, key, merged)
+
+
+def _gt_homography(gt_poses, gt_planes, t: int, s: int, K: np.ndarray) -> np.ndarray:
+    s_T_t = np.linalg.solve(gt_poses[s], gt_poses[t])
+    Kt = torch.as_tensor(K)[None]
+    return plane_homography(
+        Kt, torch.as_tensor(s_T_t)[None], torch.as_tensor(gt_planes[t, :3])[None], torch.as_tensor(gt_planes[t, 3:4])
+    )[0].numpy()
+
+
+def _evaluate_ground(seq, pred, data, gt_planes, K_native, metrics, figures, out_dir):
+    frames = pred.frames
+    if gt_planes is not None:
+        gt = gt_planes[frames, :3]
+        source = "exact (synthetic planes_2.txt)"
+    else:
+        gt = np.full((len(frames), 3), np.nan)
+        for i, f in enumerate(frames):
+            depth, mask = data.gt_depth(seq, f), data.road_mask(seq, f)
+            if depth is not None and mask is not None:
+                plane = plane_from_depth(depth, mask, K_native)
+                if plane is not None:
+                    gt[i] = plane[0]
+        source = "RANSAC plane fit to GT-depth road points (inlier ratio >= 0.6)"
+    result = ground_normal_errors(pred.normals, gt)
+    result["gt"] = source
+    store = metrics.setdefault("_ground", {"pred": [], "gt": []})
+    store["pred"].append(pred.normals)
+    store["gt"].append(gt)
+    pooled = ground_normal_errors(np.concatenate(store["pred"]), np.concatenate(store["gt"]))
+    pooled["gt"] = source
+    metrics["ground"] = pooled
+    if gt_planes is not None:
+        i = len(frames) // 2
+        figures.append(report.plot_normal_arrows(
+            data.image(seq, frames[i]), K_native, (gt_planes[frames[i], :3], float(gt_planes[frames[i], 3])),
+            {"ours": pred.normals[i]}, out_dir / f"ground_normal_{seq}.png",
+        ))
+
+
+def _evaluate_raw(model, data, cfg, metrics, figures, out_dir, wanted, precision, progress):
+    dataset = data.dm.dataset("test")
+    rows = {"median": ([], []), "height": ([], [])}
+    gts, preds = [], []
+    examples = []
+    loader = DataLoader(dataset, batch_size=int(cfg.batch_size), shuffle=False, num_workers=0)
+    autocast = torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16")
+    for batch in tqdm(loader, desc="eigen depth", disable=not progress):
+        with autocast:
+            out = model.predict(batch["image"][:, 0])
+        for k in range(batch["image"].shape[0]):
+            e = dataset.entries[int(batch["index"][k])]
+            gt = eigen_gt_depth(data.layout.calib(e.folder, e.side), read_velodyne(data.layout.velodyne_path(e.folder, e.frame)),
+                                read_image(data.layout.image_path(e.folder, e.frame, e.side)).shape[:2])
+            modes = {"median": out["raw_depth"][k, 0]}
+            if out["height"] is not None:
+                modes["height"] = out["depth"][k, 0]
+            for mode, depth in modes.items():
+                errors, ratio = eigen_image_errors(gt, depth.float().numpy(), scale_mode=mode)
+                rows[mode][0].append([errors[m] for m in DEPTH_METRICS])
+                rows[mode][1].append(ratio)
+            if out["normal"] is not None and "ground" in wanted:
+                mask_path = data.mask_rule.mask_path(data.layout.image_path(e.folder, e.frame, e.side), data.layout.root)
+                if mask_path.is_file():
+                    plane = plane_from_depth(gt, read_mask(mask_path) > 0, data.layout.intrinsics(e.folder, e.side))
+                    gts.append(plane[0] if plane is not None else np.full(3, np.nan))
+                    preds.append(out["normal"][k].double().numpy())
+            if len(examples) < 3:
+                examples.append(((batch["image"][k, 0].permute(1, 2, 0).numpy() * 255).astype(np.uint8), out["depth"][k, 0].float().numpy()))
+    for mode in rows:
+        summary = _depth_summary(*rows[mode])
+        if summary is not None:
+            metrics.setdefault("depth", {})[mode] = summary
+    if preds:
+        metrics["ground"] = ground_normal_errors(np.stack(preds), np.stack(gts))
+        metrics["ground"]["gt"] = "RANSAC plane fit to velodyne road points (inlier ratio >= 0.6)"
+    if examples:
+        images, depths = zip(*examples)
+        figures.append(report.plot_depth_maps(list(images), list(depths), out_dir / "depth_eigen.png"))
+
+
+def _write_report(path: Path, cfg: DictConfig, tables: str, figures: list[Path], out_dir: Path) -> None:
+    from .metrics_io import atomic_write_text
+
+    lines = [
+        "# roadsfm evaluation",
+        "",
+        f"- checkpoint: `{cfg.get('ckpt_path')}`",
+        f"- ablation (xi = 0, no Ground-CNN): `{cfg.get('ablation_ckpt_path')}`",
+        f"- data: `{cfg.data._target_}` at `{cfg.data.get('root')}`",
+        "- SURF is not in free OpenCV builds: SIFT + RANSAC stands in for it.",
+        "- ORB-VO and the ablation have no metric scale: reported after scale and 7-DoF alignment; "
+        "ours is also reported without alignment (`none`: metric scale from the predicted camera height).",
+        "",
+        tables,
+        "",
+        "## Figures",
+        "",
+    ]
+    lines += [f"![{p.stem}]({p.relative_to(out_dir)})" for p in figures]
+    atomic_write_text(path, "\n".join(lines) + "\n")
+
+
+def _log_to_wandb(cfg: DictConfig, metrics: dict, figures: list[Path]) -> None:
+    if not cfg.get("logger") or "wandb" not in cfg.logger:
+        return
+    import wandb
+
+    run = hydra.utils.instantiate(cfg.logger.wandb).experiment
+    flat = {}
+
+    def walk(prefix, node):
+        for k, v in node.items():
+            if k.startswith("_"):
+                continue
+            if isinstance(v, dict):
+                walk(f"{prefix}{k}/", v)
+            elif isinstance(v, (int, float)) and v is not None:
+                flat[f"eval/{prefix}{k}"] = v
+
+    walk("", metrics)
+    run.log({**flat, **{f"eval/figures/{p.stem}": wandb.Image(str(p)) for p in figures}})
+    wandb.finish()

@@ -1,0 +1,22 @@
+"""Shared test fixtures: offline wandb, two CPU threads, one tiny synthetic world per session."""
+
+import os
+
+os.environ.setdefault("WANDB_MODE", "offline")
+os.environ.setdefault("WANDB_SILENT", "true")
+os.environ.setdefault("HYDRA_FULL_ERROR", "1")
+
+import pytest  # noqa: E402
+import torch  # noqa: E402
+
+torch.set_num_threads(2)
+
+from pathlib import Path  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def tiny_world(tmp_path_factory) -> Path:
+    """The `tiny` synthetic world (160x64, a few short sequences), generated once per test session."""
+    from roadsfm.data.synthetic import generate_world, preset
+
+    return generate_world(tmp_path_factory.mktemp("worlds") / "tiny", preset("tiny"), progress=False)

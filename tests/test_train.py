@@ -1,0 +1,161 @@
+"""Training through the real configs: fast_dev_run, resume, DDP, sweeps, wandb offline, bad configs."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from train_helpers import REPO, compose_config, tiny_overrides
+
+from roadsfm.bench import make_batch
+from roadsfm.checkpoint import AtomicCheckpointIO
+from roadsfm.training import build_model, train
+
+
+def test_smoke_fast_dev_run_logs_every_loss_term(tiny_world, tmp_path):
+    cfg = compose_config("train", tiny_overrides(tiny_world) + ["+trainer.fast_dev_run=true"], tmp_path)
+    metrics = train(cfg)
+    for key in ("train/loss", "train/loss/photometric", "train/loss/smoothness", "train/loss/homography", "val/loss"):
+        assert key in metrics and torch.isfinite(torch.tensor(metrics[key])), key
+    assert metrics["train/loss/homography"] > 0  # the road mask is used: never a silent zero
+
+
+def test_validation_reports_ground_truth_errors_on_synthetic_world(tiny_world, tmp_path):
+    cfg = compose_config("train", tiny_overrides(tiny_world) + ["trainer.max_epochs=1"], tmp_path)
+    metrics = train(cfg)
+    # the untrained Ground-CNN predicts the prior: the normal error is the suspension's pitch/roll, about 0-3 deg
+    assert 0.0 < metrics["val/ground/normal_err_deg"] < 5.0
+    assert 0.0 < metrics["val/depth/median/abs_rel"] < 2.0
+    assert metrics["val/homography/grid_err_px"] > 0.0
+    assert (tmp_path / "checkpoints" / "last.ckpt").is_file()
+
+
+def test_resume_restores_step_epoch_and_optimizer(tiny_world, tmp_path):
+    first = compose_config("train", tiny_overrides(tiny_world) + ["+trainer.max_steps=2"], tmp_path / "a")
+    train(first)
+    last = tmp_path / "a" / "checkpoints" / "last.ckpt"
+    assert torch.load(last, weights_only=False)["global_step"] == 2
+    second = compose_config(
+        "train", tiny_overrides(tiny_world) + ["trainer.max_epochs=2", f"ckpt_path={last}"], tmp_path / "b"
+    )
+    train(second)
+    resumed = torch.load(tmp_path / "b" / "checkpoints" / "last.ckpt", weights_only=False)
+    assert resumed["global_step"] == 4 and resumed["epoch"] == 1
+    adam_steps = {float(s["step"]) for s in resumed["optimizer_states"][0]["state"].values()}
+    assert adam_steps == {4.0}  # 2 if the optimizer had restarted
+
+
+def test_ddp_spawn_two_cpu_processes(tiny_world, tmp_path):
+    overrides = tiny_overrides(tiny_world) + [
+        "trainer=ddp",
+        "trainer.accelerator=cpu",
+        "trainer.devices=2",
+        "trainer.strategy=ddp_spawn",
+        "+trainer.max_steps=1",
+    ]
+    cfg = compose_config("train", overrides, tmp_path)
+    metrics = train(cfg)
+    assert torch.isfinite(torch.tensor(metrics["train/loss"]))
+    assert (tmp_path / "checkpoints" / "last.ckpt").is_file()
+
+
+def test_two_point_multirun_sweep_writes_one_run_per_job(tiny_world, tmp_path):
+    sweep = tmp_path / "sweep"
+    cmd = [sys.executable, "train.py", "-m", "loss.xi=0,0.1", *tiny_overrides(tiny_world), "+trainer.fast_dev_run=true",
+           f"hydra.sweep.dir={sweep}", f"paths.log_dir={tmp_path}/logs"]
+    env = {**os.environ, "WANDB_MODE": "offline"}
+    result = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-3000:]
+    jobs = sorted(p for p in sweep.iterdir() if p.is_dir() and p.name.isdigit())
+    assert [j.name for j in jobs] == ["0", "1"]
+    xis = [(j / ".hydra" / "overrides.yaml").read_text() for j in jobs]
+    assert "loss.xi=0" in xis[0] and "loss.xi=0.1" in xis[1]
+
+
+def test_wandb_offline_writes_a_run_without_account(tiny_world, tmp_path, monkeypatch):
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    monkeypatch.delenv("WANDB_API_KEY", raising=False)
+    monkeypatch.setenv("NETRC", str(tmp_path / "no-netrc"))
+    cfg = compose_config("train", tiny_overrides(tiny_world) + ["logger=wandb", "+trainer.max_steps=1"], tmp_path)
+    assert cfg.logger.wandb.offline is True
+    train(cfg)
+    runs = list((tmp_path / "wandb").glob("offline-run-*"))
+    assert len(runs) == 1 and any(runs[0].glob("*.wandb"))
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [("loss.scale_mode=metric", "loss.scale_mode must be one of"), ("loss.xi=-0.1", "loss.xi must be a finite number >= 0")],
+)
+def test_bad_loss_config_is_a_clear_error(tiny_world, tmp_path, override, message):
+    cfg = compose_config("train", tiny_overrides(tiny_world) + [override], tmp_path)
+    with pytest.raises(Exception, match=message):
+        build_model(cfg)
+
+
+def test_missing_data_root_is_a_clear_error(tmp_path):
+    missing = tmp_path / "no_such_world"
+    cfg = compose_config("train", tiny_overrides(missing) + ["data.generate=false"], tmp_path)
+    with pytest.raises(Exception, match="no_such_world"):
+        train(cfg)
+
+
+def test_checkpoint_of_another_model_is_a_clear_error(tiny_world, tmp_path):
+    ablation = compose_config("train", tiny_overrides(tiny_world) + ["experiment=monodepth2"], tmp_path / "md2")
+    model = build_model(ablation)
+    ckpt = tmp_path / "md2.ckpt"
+    torch.save({"state_dict": model.state_dict(), "epoch": 0, "global_step": 0}, ckpt)
+    cfg = compose_config("train", tiny_overrides(tiny_world) + [f"ckpt_path={ckpt}"], tmp_path / "ours")
+    with pytest.raises(ValueError, match=r"does not match the configured model: .*missing.*ground_net"):
+        train(cfg)
+
+
+def test_nonfinite_loss_stops_naming_step_and_term(tiny_world, tmp_path):
+    cfg = compose_config("train", tiny_overrides(tiny_world), tmp_path)
+    model = build_model(cfg)
+    batch = make_batch(2, 64, 160)
+    batch["image"][:, 1] = float("nan")
+    with pytest.raises(FloatingPointError, match=r"global step 0 .*photometric = nan"):
+        model.training_step(batch, 0)
+
+
+def test_nonfinite_loss_skips_batch_when_configured(tiny_world, tmp_path):
+    cfg = compose_config("train", tiny_overrides(tiny_world) + ["model.nonfinite=skip"], tmp_path)
+    model = build_model(cfg)
+    batch = make_batch(2, 64, 160)
+    batch["image"][:, 1] = float("nan")
+    assert model.training_step(batch, 0) is None
+
+
+def test_checkpoint_write_is_atomic(tmp_path, monkeypatch):
+    path = tmp_path / "last.ckpt"
+    io = AtomicCheckpointIO()
+    io.save_checkpoint({"state_dict": {"w": torch.ones(3)}}, path)
+
+    def broken_save(obj, f, *args, **kwargs):
+        f.write(b"half a checkpoint")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(torch, "save", broken_save)
+    with pytest.raises(OSError, match="disk full"):
+        io.save_checkpoint({"state_dict": {"w": torch.zeros(3)}}, path)
+    monkeypatch.undo()
+    assert torch.equal(torch.load(path, weights_only=False)["state_dict"]["w"], torch.ones(3))
+    assert [p.name for p in tmp_path.iterdir()] == ["last.ckpt"]
+
+
+def test_paper_kitti_experiment_has_the_papers_settings(tmp_path):
+    cfg = compose_config("train", ["experiment=paper_kitti", "data.root=/kitti", "data.splits_dir=/splits"], tmp_path)
+    assert (cfg.loss.mu, cfg.loss["lambda"], cfg.loss.xi, cfg.loss.alpha) == (1.0, 0.001, 0.1, 0.85)
+    assert cfg.optim.optimizer.lr == 1e-4 and cfg.data.batch_size == 8 and cfg.trainer.max_epochs == 20
+    assert (cfg.data.width, cfg.data.height) == (640, 192)
+
+
+def test_slurm_launcher_config_composes(tmp_path):
+    cfg = compose_config("train", ["hydra/launcher=slurm", "trainer=ddp", "trainer.devices=4"], tmp_path)
+    assert cfg.hydra.launcher._target_.startswith("hydra_plugins.hydra_submitit_launcher")
+    assert cfg.hydra.launcher.tasks_per_node == 4

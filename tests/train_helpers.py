@@ -1,0 +1,49 @@
+"""Compose the project's real Hydra configs for tests, with run folders under a temporary path."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, open_dict
+
+from roadsfm.config import CONFIG_DIR, register_resolvers
+
+REPO = Path(CONFIG_DIR).parent
+
+
+def tiny_overrides(world: Path) -> list[str]:
+    """Overrides that train on the tiny world quickly: small batches, no workers, two steps an epoch."""
+    return [
+        f"data.root={world}",
+        "data.height=64",
+        "data.width=160",
+        "data.batch_size=2",
+        "data.num_workers=0",
+        "data.persistent_workers=false",
+        "trainer.max_epochs=1",
+        "+trainer.limit_train_batches=2",
+        "+trainer.limit_val_batches=1",
+        "trainer.num_sanity_val_steps=0",
+        "trainer.log_every_n_steps=1",
+        "~callbacks.progress_bar",
+    ]
+
+
+def compose_config(name: str, overrides: list[str], output_dir: Path) -> DictConfig:
+    """The composed config `name` (train / eval) as Hydra would build it, writing under output_dir."""
+    register_resolvers()
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+        cfg = compose(name, overrides=overrides, return_hydra_config=True)
+    output_dir.mkdir(parents=True, exist_ok=True)
+    with open_dict(cfg):
+        cfg.hydra.runtime.output_dir = str(output_dir)
+        cfg.hydra.runtime.cwd = str(REPO)
+        cfg.paths.log_dir = str(output_dir / "logs")
+    HydraConfig.instance().set_config(cfg)
+    with open_dict(cfg):
+        del cfg["hydra"]  # as @hydra.main hands it to the task: the hydra node lives in HydraConfig
+    return cfg
