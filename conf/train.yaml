@@ -19,5 +19,3 @@ camera_height: 1.65
 normal_prior: [0.0, -1.0, 0.0]
 # resume: path of a checkpoint written by this project (optimizer, epoch and step are restored)
 ckpt_path: null
-# run the test loop on the best checkpoint after fitting
-test: false

@@ -59,8 +59,6 @@ def train(cfg: DictConfig) -> dict[str, float]:
         lg.log_hyperparams(OmegaConf.to_container(cfg, resolve=True))
     try:
         trainer.fit(model, datamodule=datamodule, ckpt_path=ckpt_path)
-        if cfg.get("test"):
-            trainer.test(model, datamodule=datamodule, ckpt_path="best")
     finally:
         finish_wandb(loggers)
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}

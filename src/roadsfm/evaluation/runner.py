@@ -164,9 +164,11 @@ class EvaluationData:
         self.kind = type(datamodule).__name__
         datamodule.prepare_data()
         if self.kind == "SyntheticDataModule":
-            world = datamodule._resolve_world()
+            world = datamodule.resolve_world()
             self.layout = KittiOdometryLayout(world / "odometry")
-            self.sequences = [str(s) for s in datamodule.world_info()["splits"]["test"]]
+            info = datamodule.world_info()
+            folder_of = {seq["id"]: seq["odometry"] for seq in info["sequences"]}
+            self.sequences = [folder_of[s] for s in info["splits"]["test"]]
         elif self.kind == "KittiOdometryDataModule":
             self.layout = KittiOdometryLayout(datamodule.root, camera=datamodule.camera)
             self.sequences = list(KITTI_VO_SEQUENCES)
@@ -342,7 +344,7 @@ def _evaluate_homography(seq, pred, data, frames, gt_poses, gt_planes, K_native,
         pairs = build_homography_pairs(_frame_stream(data, seq, frames))
         save_pairs(pairs_path, pairs)
     if not pairs:
-        set_metric(metrics, f"homography.note_{seq}", "no validation pair passed the selection (50 inliers, spread)")
+        set_metric(metrics, f"notes.homography.{seq}", "no validation pair passed the selection (50 inliers, spread)")
         return
     methods: dict[str, list] = {"orb": [], "sift": []}
     if pred is not None:

@@ -1,0 +1,252 @@
+"""LightningDataModules for the three dataset families: KITTI raw drives, KITTI odometry sequences and
+the synthetic road world (generated on first use, read through the odometry reader).
+
+Constructor arguments are plain values (paths, sizes, flags) so that Hydra configs mirror them one to one.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import lightning as L
+from torch.utils.data import DataLoader
+
+from .augment import JITTER_PROBABILITY
+from .dataset import DEFAULT_FRAME_IDS, EpochSeededSampler, FrameTupleDataset, KittiOdometryDataset, KittiRawDataset, check_working_size
+from .io import DatasetError
+from .masks import MaskRule, check_policy
+from .splits import read_split_file, split_file
+
+STAGES = ("train", "val", "test")
+
+
+class _FramesDataModule(L.LightningDataModule):
+    """Shared loader logic; subclasses say how to build the dataset of a stage (`_make_dataset`)."""
+
+    def __init__(self, height: int = 192, width: int = 640, batch_size: int = 8, num_workers: int = 2,
+                 frame_ids: Sequence[int] = DEFAULT_FRAME_IDS, color_augment: bool = True, flip_augment: bool = True,
+                 jitter_p: float = JITTER_PROBABILITY, missing_mask: str = "error", use_masks: bool = True,
+                 mask_folder: str = "road_{cam}", mask_root: str | None = None, crop: Sequence[int] | None = None,
+                 val_depth: bool = True, seed: int = 0, persistent_workers: bool = False,
+                 pin_memory: bool = False, eval_batch_size: int | None = None,
+                 test_frame_ids: Sequence[int] | None = None) -> None:
+        super().__init__()
+        check_working_size(int(height), int(width))  # fail at construction, before any data is touched
+        self.height, self.width = int(height), int(width)
+        self.batch_size = int(batch_size)
+        self.eval_batch_size = int(eval_batch_size) if eval_batch_size else self.batch_size
+        self.num_workers = int(num_workers)
+        self.frame_ids = tuple(int(f) for f in frame_ids)
+        self.test_frame_ids = tuple(int(f) for f in test_frame_ids) if test_frame_ids is not None else self.frame_ids
+        self.color_augment, self.flip_augment, self.jitter_p = bool(color_augment), bool(flip_augment), float(jitter_p)
+        self.missing_mask = check_policy(missing_mask)
+        self.use_masks = bool(use_masks)
+        self.mask_rule = MaskRule(folder=mask_folder, root=str(mask_root) if mask_root else None)
+        self.crop = tuple(crop) if crop is not None else None
+        self.val_depth = bool(val_depth)
+        self.seed = int(seed)
+        self.persistent_workers = bool(persistent_workers) and self.num_workers > 0
+        self.pin_memory = bool(pin_memory)
+        self.datasets: dict[str, FrameTupleDataset] = {}
+
+    def _dataset_kwargs(self, stage: str) -> dict:
+        train = stage == "train"
+        return dict(frame_ids=self.test_frame_ids if stage == "test" else self.frame_ids, train=train, color_augment=self.color_augment,
+                    flip_augment=self.flip_augment, jitter_p=self.jitter_p,
+                    load_depth=(not train) and self.val_depth, mask_rule=self.mask_rule,
+                    missing_mask=self.missing_mask, use_masks=self.use_masks, crop=self.crop, seed=self.seed)
+
+    def _make_dataset(self, stage: str) -> FrameTupleDataset:
+        raise NotImplementedError
+
+    def dataset(self, stage: str) -> FrameTupleDataset:
+        """The dataset of `stage` (train | val | test), built (and checked) on first use."""
+        if stage not in STAGES:
+            raise ValueError(f"stage must be one of {STAGES}, got {stage!r}")
+        if stage not in self.datasets:
+            self.datasets[stage] = self._make_dataset(stage)
+        return self.datasets[stage]
+
+    def setup(self, stage: str | None = None) -> None:
+        # every split the Lightning stage needs is checked now, before the first step
+        wanted = {"fit": ("train", "val"), "validate": ("val",), "test": ("test",), "predict": ("test",)}
+        for s in wanted.get(stage, STAGES) if stage else STAGES:
+            self.dataset(s)
+
+    def _loader(self, stage: str) -> DataLoader:
+        ds = self.dataset(stage)
+        train = stage == "train"
+        return DataLoader(ds, batch_size=self.batch_size if train else self.eval_batch_size,
+                          sampler=EpochSeededSampler(len(ds), shuffle=train, seed=self.seed),
+                          num_workers=self.num_workers, persistent_workers=self.persistent_workers,
+                          pin_memory=self.pin_memory, drop_last=False)
+
+    def train_dataloader(self) -> DataLoader:
+        return self._loader("train")
+
+    def val_dataloader(self) -> DataLoader:
+        return self._loader("val")
+
+    def test_dataloader(self) -> DataLoader:
+        return self._loader("test")
+
+    def predict_dataloader(self) -> DataLoader:
+        return self._loader("test")
+
+
+_COMMON_DOC = """
+    Common arguments (all DataModules):
+        height, width: working resolution (multiples of 32; default 192 x 640).
+        batch_size: training batch size; eval_batch_size: val/test batch size (default batch_size).
+        num_workers: DataLoader workers (0 = main process); persistent_workers, pin_memory: passed on.
+        frame_ids: frame offsets, target first (default [0, -1, 1]).
+        test_frame_ids: frame offsets of the test split (default: frame_ids). Test lists that start at a
+            sequence's first frame (odometry 09/10, the synthetic test sequence) need e.g. [0, 1] or [0].
+        color_augment, flip_augment: training augmentations; jitter_p: colour jitter probability (0.5).
+        missing_mask: `error` (every mask checked up front) | `skip_homography` (road_mask_valid False).
+        use_masks: False reads no masks at all. mask_folder: template replacing the image folder
+            (default `road_{cam}`: road_02 for raw, road_2 for odometry); mask_root: separate mask tree.
+        crop: (left, top, right, bottom) native-pixel box cut before resizing, or None.
+        val_depth: load GT depth for val/test (never for training).
+        seed: order and augmentation are functions of (seed, epoch, index).
+"""
+
+
+class KittiRawDataModule(_FramesDataModule):
+    __doc__ = """KITTI raw drives through Monodepth2 split files (depth training / Eigen evaluation).
+
+    Args:
+        root: KITTI raw root (holds `<date>/calib_cam_to_cam.txt` and `<date>/<drive>_sync/`).
+        splits_dir: folder of split lists (`<splits_dir>/<split>/<stage>_files.txt`).
+        split: training/validation split name (default `eigen_zhou`); test_split: default `eigen`.
+        train_file, val_file, test_file: file names inside the split folders.
+        image_ext: png | jpg | auto.
+    """ + _COMMON_DOC
+
+    def __init__(self, root: str | os.PathLike, splits_dir: str | os.PathLike, split: str = "eigen_zhou",
+                 test_split: str = "eigen", train_file: str = "train_files.txt", val_file: str = "val_files.txt",
+                 test_file: str = "test_files.txt", image_ext: str = "auto", **kwargs) -> None:
+        super().__init__(**kwargs)
+        self.root, self.splits_dir = Path(root), Path(splits_dir)
+        self.files = {"train": (split, train_file), "val": (split, val_file), "test": (test_split, test_file)}
+        self.image_ext = image_ext
+
+    def _make_dataset(self, stage: str) -> FrameTupleDataset:
+        entries = read_split_file(split_file(self.splits_dir, *self.files[stage]))
+        return KittiRawDataset(self.root, entries, self.height, self.width, image_ext=self.image_ext,
+                               **self._dataset_kwargs(stage))
+
+
+class KittiOdometryDataModule(_FramesDataModule):
+    __doc__ = """KITTI odometry sequences (and any tree in that layout) through odom split files
+    (`<seq> <frame> <side>`).
+
+    Args:
+        root: odometry root (holds `sequences/NN/` and `poses/NN.txt`).
+        splits_dir: folder of split lists; split: default `odom`.
+        train_file, val_file, test_file: file names (default train_files.txt, val_files.txt,
+            test_files_09.txt).
+        camera: color (image_2/3) | gray (image_0/1).
+    """ + _COMMON_DOC
+
+    def __init__(self, root: str | os.PathLike, splits_dir: str | os.PathLike, split: str = "odom",
+                 train_file: str = "train_files.txt", val_file: str = "val_files.txt",
+                 test_file: str = "test_files_09.txt", camera: str = "color", **kwargs) -> None:
+        super().__init__(**kwargs)
+        self.root, self.splits_dir = Path(root), Path(splits_dir)
+        self.split = split
+        self.files = {"train": train_file, "val": val_file, "test": test_file}
+        self.camera = camera
+
+    def _make_dataset(self, stage: str) -> FrameTupleDataset:
+        entries = read_split_file(split_file(self.splits_dir, self.split, self.files[stage]))
+        return KittiOdometryDataset(self.root, entries, self.height, self.width, camera=self.camera,
+                                    **self._dataset_kwargs(stage))
+
+
+# where a synthetic world keeps its split lists, inside the world folder
+SYNTHETIC_SPLIT = "synthetic_odom"
+
+
+def is_world(path: str | os.PathLike) -> bool:
+    """A complete synthetic world folder (what the generator CLI writes, world.json last)."""
+    path = Path(path)
+    return (path / "world.json").is_file() and (path / "odometry" / "sequences").is_dir()
+
+
+def _plain_overrides(world) -> dict:
+    """WorldConfig overrides as plain Python (Hydra hands a DictConfig; WorldConfig wants tuples)."""
+    if world is None:
+        return {}
+    try:
+        from omegaconf import DictConfig, OmegaConf
+
+        if isinstance(world, DictConfig):
+            world = OmegaConf.to_container(world, resolve=True)
+    except ImportError:  # omegaconf comes with hydra; plain dicts need neither
+        pass
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in dict(world).items()}
+
+
+class SyntheticDataModule(_FramesDataModule):
+    __doc__ = """The synthetic road world, in KITTI odometry layout, with exact GT (depth, poses, planes, masks).
+
+    Args:
+        root: a world folder the generator CLI wrote (read as is, never regenerated), or a cache folder in
+            which `roadsfm.data.synthetic.ensure_world` generates (or finds) the world of the preset.
+        preset: world preset name (`default`, `tiny`, ...); world: dict of WorldConfig overrides.
+        generate: allow generation when root holds no world (False: a missing world is an error).
+        train_file, val_file, test_file: split file names inside WORLD/splits/synthetic_odom/.
+    """ + _COMMON_DOC
+
+    def __init__(self, root: str | os.PathLike, preset: str = "default", world: dict | None = None,
+                 generate: bool = True, train_file: str = "train_files.txt", val_file: str = "val_files.txt",
+                 test_file: str = "test_files.txt", **kwargs) -> None:
+        super().__init__(**kwargs)
+        self.root = Path(root)
+        self.preset = preset
+        self.world_overrides = _plain_overrides(world)
+        self.generate = bool(generate)
+        self.files = {"train": train_file, "val": val_file, "test": test_file}
+        self.world_dir: Path | None = None
+
+    def world_config(self):
+        from .synthetic import preset as make_preset
+
+        cfg = make_preset(self.preset)
+        return cfg.replace(**self.world_overrides) if self.world_overrides else cfg
+
+    def prepare_data(self) -> None:
+        # generation is done once, on rank 0, before setup (Lightning's contract for downloads)
+        self._resolve_world()
+
+    def resolve_world(self) -> Path:
+        """The world folder (found, or generated on first call when allowed)."""
+        return self._resolve_world()
+
+    def _resolve_world(self) -> Path:
+        if self.world_dir is not None:
+            return self.world_dir
+        if is_world(self.root):
+            self.world_dir = self.root
+        elif not self.generate:
+            raise DatasetError(f"no synthetic world at {self.root} (no world.json / odometry/sequences) and "
+                               "generate=False; write one with `python -m roadsfm.data.synthetic --out DIR`")
+        else:
+            from .synthetic import ensure_world
+
+            self.world_dir = Path(ensure_world(self.root, self.world_config()))
+        return self.world_dir
+
+    def world_info(self) -> dict:
+        """The world's world.json."""
+        return json.loads((self._resolve_world() / "world.json").read_text())
+
+    def _make_dataset(self, stage: str) -> FrameTupleDataset:
+        world = self._resolve_world()
+        entries = read_split_file(split_file(world / "splits", SYNTHETIC_SPLIT, self.files[stage]))
+        return KittiOdometryDataset(world / "odometry", entries, self.height, self.width, camera="color",
+                                    **self._dataset_kwargs(stage))
