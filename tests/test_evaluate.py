@@ -1,0 +1,77 @@
+"""evaluate.py through the real eval config: metrics.json layout, report, figures, bad input."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+from train_helpers import compose_config, tiny_overrides
+
+from roadsfm.evaluation.runner import evaluate, load_model
+from roadsfm.training import train
+
+
+@pytest.fixture(scope="module")
+def trained_checkpoint(tiny_world, tmp_path_factory):
+    """A checkpoint of two training steps on the tiny world, written by the real training job."""
+    out = tmp_path_factory.mktemp("train_run")
+    cfg = compose_config("train", tiny_overrides(tiny_world) + ["+trainer.max_steps=2"], out)
+    train(cfg)
+    return out / "checkpoints" / "last.ckpt"
+
+
+def eval_overrides(world) -> list[str]:
+    return [f"data.root={world}", "data.height=64", "data.width=160", "data.num_workers=0", "progress=false"]
+
+
+def test_evaluate_writes_metrics_json_report_and_figures(tiny_world, trained_checkpoint, tmp_path):
+    cfg = compose_config("eval", eval_overrides(tiny_world) + [f"ckpt_path={trained_checkpoint}"], tmp_path)
+    metrics = evaluate(cfg)
+    saved = json.loads((tmp_path / "metrics.json").read_text())
+    assert saved["depth"]["median"]["abs_rel"] == pytest.approx(metrics["depth"]["median"]["abs_rel"])
+    for mode in ("median", "height"):
+        assert set(saved["depth"][mode]) >= {"abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3"}
+        assert saved["depth"][mode]["images"] > 0
+    seq = next(iter(saved["vo"]))
+    # the tiny world's test sequence is about 10 m long: no KITTI segment, said so, never reported as 0
+    assert saved["vo"][seq]["none"]["t_err"] is None and "shorter" in saved["vo"][seq]["none"]["note"]
+    assert saved["vo"][seq]["none"]["ate"] > 0
+    assert saved["vo"][seq]["orb_vo"]["scale"]["ate"] >= 0
+    # an untrained Ground-CNN sits at the calibrated prior: its error is the suspension's tilt
+    assert 0 < saved["ground"]["mean_deg"] < 5 and saved["ground"]["frames"] > 0
+    report = (tmp_path / "report.md").read_text()
+    assert "Table 1" in report and "SIFT" in report
+    assert (tmp_path / f"trajectory_{seq}.png").stat().st_size > 1000
+    assert (tmp_path / f"depth_{seq}.png").is_file() and (tmp_path / f"ground_normal_{seq}.png").is_file()
+
+
+def test_evaluate_without_checkpoint_scores_the_baselines_alone(tiny_world, tmp_path):
+    cfg = compose_config("eval", eval_overrides(tiny_world) + ["evaluations=[vo]"], tmp_path)
+    metrics = evaluate(cfg)
+    seq = next(iter(metrics["vo"]))
+    assert set(metrics["vo"][seq]) == {"orb_vo"}
+    assert "depth" not in metrics
+
+
+def test_evaluate_rejects_unknown_evaluation(tiny_world, tmp_path):
+    cfg = compose_config("eval", eval_overrides(tiny_world) + ["evaluations=[depth,speed]"], tmp_path)
+    with pytest.raises(ValueError, match=r"evaluations \['speed'\] unknown"):
+        evaluate(cfg)
+
+
+def test_checkpoint_not_matching_its_config_is_a_clear_error(trained_checkpoint, tmp_path):
+    checkpoint = torch.load(trained_checkpoint, weights_only=False)
+    checkpoint["roadsfm_config"]["model"]["ground_net"] = None  # config of the ablation, weights of ours
+    checkpoint["roadsfm_config"]["loss"].update(xi=0.0, scale_mode="none")
+    bad = tmp_path / "bad.ckpt"
+    torch.save(checkpoint, bad)
+    with pytest.raises(ValueError, match=r"bad.ckpt does not match the configured model: .*unexpected.*ground_net"):
+        load_model(bad)
+
+
+def test_checkpoint_from_elsewhere_is_a_clear_error(tmp_path):
+    foreign = tmp_path / "foreign.ckpt"
+    torch.save({"state_dict": {}}, foreign)
+    with pytest.raises(ValueError, match="carries no roadsfm_config"):
+        load_model(foreign)
