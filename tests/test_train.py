@@ -156,6 +156,9 @@ def test_paper_kitti_experiment_has_the_papers_settings(tmp_path):
 
 
 def test_slurm_launcher_config_composes(tmp_path):
-    cfg = compose_config("train", ["hydra/launcher=slurm", "trainer=ddp", "trainer.devices=4"], tmp_path)
-    assert cfg.hydra.launcher._target_.startswith("hydra_plugins.hydra_submitit_launcher")
-    assert cfg.hydra.launcher.tasks_per_node == 4
+    from hydra.core.hydra_config import HydraConfig
+
+    compose_config("train", ["hydra/launcher=slurm", "trainer=ddp", "trainer.devices=4"], tmp_path)
+    launcher = HydraConfig.get().launcher
+    assert launcher._target_.startswith("hydra_plugins.hydra_submitit_launcher")
+    assert launcher.tasks_per_node == 4 and launcher.gpus_per_node == 4

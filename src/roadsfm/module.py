@@ -17,7 +17,14 @@ import torch.nn.functional as F
 from omegaconf import DictConfig, OmegaConf
 
 from roadsfm.geometry import plane_homography, warp_by_depth
-from roadsfm.losses import apply_scale, homography_loss, identity_error, reprojection_loss, smoothness_loss
+from roadsfm.losses import (
+    apply_scale,
+    homography_loss,
+    identity_error,
+    photometric_error,
+    reprojection_loss,
+    smoothness_loss,
+)
 from roadsfm.metrics import TrainingValidationMetrics
 from roadsfm.visualize import log_images, validation_panels
 
@@ -77,6 +84,10 @@ class RoadSfMModule(L.LightningModule):
         camera_height: h_c, the calibrated camera height in metres used by the scale step.
         nonfinite: `raise` stops with the step and term named; `skip` skips the batch.
         log_images_every_n_epochs: how often the first validation batch is drawn into the logger.
+        channels_last: run the CNNs in channels-last memory format (oneDNN's fast path on CPUs, and
+            tensor cores on GPUs).
+        compile_photometric: torch.compile the per-pixel photometric error (SSIM + L1), the largest
+            elementwise cost of a step; a one-off compile of about half a minute.
     """
 
     def __init__(
@@ -91,6 +102,8 @@ class RoadSfMModule(L.LightningModule):
         camera_height: float = 1.65,
         nonfinite: str = "raise",
         log_images_every_n_epochs: int = 1,
+        channels_last: bool = True,
+        compile_photometric: bool = False,
     ) -> None:
         super().__init__()
         self.loss_settings = LossSettings.from_mapping(loss)
@@ -116,6 +129,10 @@ class RoadSfMModule(L.LightningModule):
         self.camera_height = float(camera_height)
         self.nonfinite = nonfinite
         self.log_images_every_n_epochs = int(log_images_every_n_epochs)
+        self.channels_last = bool(channels_last)
+        if self.channels_last:
+            self.to(memory_format=torch.channels_last)
+        self.photometric_fn = torch.compile(photometric_error, dynamic=False) if compile_photometric else photometric_error
         # plain types only: checkpoints must load with torch.load(weights_only=True)
         self.save_hyperparameters(
             {
@@ -143,14 +160,11 @@ class RoadSfMModule(L.LightningModule):
                 f"images must have shape (B, {len(self.frame_ids)}, 3, H, W) for frame_ids {self.frame_ids}, "
                 f"got {tuple(images.shape)}"
             )
-        target = images[:, 0]
+        target = self._layout(images[:, 0])
         disps = self.depth_net(target)
-        poses = [
-            self.pose_net.transform(target, images[:, i], source_before_target=fid < 0)
-            for i, fid in enumerate(self.frame_ids)
-            if i > 0
-        ]
-        out: dict = {"disp": disps, "s_T_t": torch.stack([p.float() for p in poses], dim=1)}
+        # both pairs in one Pose-CNN pass: one large batch keeps the CPU's matrix units busy
+        before = [fid < 0 for fid in self.frame_ids[1:]]
+        out: dict = {"disp": disps, "s_T_t": self.pose_net.transforms(target, images[:, 1:], before).float()}
         if self.ground_net is not None:
             ground = self.ground_net(target)
             out["normal"], out["height"] = ground["normal"].float(), ground["height"].float()
@@ -161,6 +175,9 @@ class RoadSfMModule(L.LightningModule):
         out["depth"] = [self._scaled(d, out["height"]) for d in out["raw_depth"]]
         return out
 
+    def _layout(self, image: torch.Tensor) -> torch.Tensor:
+        return image.contiguous(memory_format=torch.channels_last) if self.channels_last else image
+
     @torch.no_grad()
     def predict(self, target: torch.Tensor, source: torch.Tensor | None = None, source_before_target: bool = True) -> dict:
         """Inference on target frames (B, 3, H, W) in [0, 1] and optionally their source frames.
@@ -169,6 +186,7 @@ class RoadSfMModule(L.LightningModule):
         the training scale mode), raw_depth (the network's D), normal (B, 3) and height (B,) or None,
         and s_T_t (B, 4, 4) T_{t->s} when a source is given.
         """
+        target = self._layout(target)
         raw = self._full_res_depth(self.depth_net(target)[0], target.shape[-2:])
         out: dict = {"raw_depth": raw, "normal": None, "height": None, "s_T_t": None}
         if self.ground_net is not None:
@@ -204,13 +222,14 @@ class RoadSfMModule(L.LightningModule):
             n_src = sources.shape[1]
             photometric, smooth = [], []
             # the unwarped sources' error does not depend on the scale: computed once, not once per scale
-            identity = identity_error(target, sources, s.alpha) if s.automask else None
+            identity = identity_error(target, sources, s.alpha, error_fn=self.photometric_fn) if s.automask else None
             for scale, (disp, depth) in enumerate(zip(out["disp"], out["depth"])):
                 warped = torch.stack(
                     [warp_by_depth(sources[:, j], depth, K, inv_K, out["s_T_t"][:, j])[0] for j in range(n_src)], dim=1
                 )
                 loss_p, _ = reprojection_loss(
-                    target, warped, sources, alpha=s.alpha, automask=s.automask, identity=identity
+                    target, warped, sources, alpha=s.alpha, automask=s.automask, identity=identity,
+                    error_fn=self.photometric_fn,
                 )
                 photometric.append(loss_p)
                 image_s = target if disp.shape[-2:] == target.shape[-2:] else F.interpolate(

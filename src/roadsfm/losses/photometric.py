@@ -12,6 +12,8 @@ percent of Monodepth2's (also tested), which is acceptable for a training loss.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 import torch.nn.functional as F
 from kornia.filters import get_gaussian_kernel1d
@@ -25,6 +27,9 @@ SSIM_C2 = 0.03**2
 # Scale of the random tie-breaker added to the identity error (Monodepth2: 1e-5), so that on
 # textureless areas where warped and unwarped errors tie exactly, neither wins systematically.
 IDENTITY_TIE_BREAK = 1e-5
+
+# error_fn(pred, target, alpha) -> (B, 1, H, W); photometric_error or e.g. torch.compile(photometric_error).
+ErrorFn = Callable[[torch.Tensor, torch.Tensor, float], torch.Tensor]
 
 
 def _check(x: torch.Tensor, name: str, shape: tuple) -> None:
@@ -81,16 +86,20 @@ def ssim_map(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     return num / den
 
 
-def _stacked_error(target: torch.Tensor, images: torch.Tensor, alpha: float) -> torch.Tensor:
-    """photometric_error of each of S images (B, S, 3, H, W) against target (B, 3, H, W) -> (B, S, H, W), one call."""
+def _stacked_error(target: torch.Tensor, images: torch.Tensor, alpha: float, error_fn: ErrorFn) -> torch.Tensor:
+    """error_fn of each of S images (B, S, 3, H, W) against target (B, 3, H, W) -> (B, S, H, W), in one call."""
     b, s = images.shape[:2]
     flat = images.reshape(b * s, *images.shape[2:])
     repeated = target.unsqueeze(1).expand_as(images).reshape(b * s, *target.shape[1:])
-    return photometric_error(flat, repeated, alpha).view(b, s, *images.shape[-2:])
+    return error_fn(flat, repeated, alpha).view(b, s, *images.shape[-2:])
 
 
 def identity_error(
-    target: torch.Tensor, sources: torch.Tensor, alpha: float = SSIM_WEIGHT, generator: torch.Generator | None = None
+    target: torch.Tensor,
+    sources: torch.Tensor,
+    alpha: float = SSIM_WEIGHT,
+    generator: torch.Generator | None = None,
+    error_fn: ErrorFn = photometric_error,
 ) -> torch.Tensor:
     """Auto-masking's competitor: the error of the unwarped sources, plus the 1e-5 tie-breaker.
 
@@ -101,6 +110,7 @@ def identity_error(
         target: (B, 3, H, W); sources: (B, S, 3, H, W), images in [0, 1].
         generator: torch generator of the tie-breaker noise (None: torch's default generator,
             so torch.manual_seed makes it reproducible).
+        error_fn: the per-pixel error (see `reprojection_loss`).
 
     Returns:
         (B, S, H, W) error, without gradient.
@@ -108,7 +118,7 @@ def identity_error(
     _check(target, "target", (None, 3, None, None))
     _check(sources, "sources", (target.shape[0], None, 3, *target.shape[-2:]))
     with torch.no_grad():
-        error = _stacked_error(target, sources, alpha)
+        error = _stacked_error(target, sources, alpha, error_fn)
         noise = torch.randn(error.shape, generator=generator, dtype=error.dtype, device=error.device)
         return error.add_(noise, alpha=IDENTITY_TIE_BREAK)
 
@@ -122,6 +132,7 @@ def reprojection_loss(
     valid: torch.Tensor | None = None,
     identity: torch.Tensor | None = None,
     generator: torch.Generator | None = None,
+    error_fn: ErrorFn = photometric_error,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """Monodepth2's photometric loss at one scale: per-pixel minimum over sources, auto-masked.
 
@@ -138,6 +149,9 @@ def reprojection_loss(
             candidate at all are left out of the mean.
         identity: optional precomputed `identity_error(target, sources)` (B, S, H, W).
         generator: generator of the tie-breaker when `identity` is computed here.
+        error_fn: the per-pixel error, `photometric_error` by default. Passing
+            `torch.compile(photometric_error)` fuses its elementwise chain: about 4x faster
+            forward + backward on this CPU (640x192), after a one-off compilation.
 
     Returns:
         loss: scalar, the mean of the per-pixel minimum over the pixels used.
@@ -149,7 +163,7 @@ def reprojection_loss(
     b, _, h, w = target.shape
     _check(warped, "warped", (b, None, 3, h, w))
     s = warped.shape[1]
-    error = _stacked_error(target, warped, alpha)
+    error = _stacked_error(target, warped, alpha, error_fn)
     if valid is not None:
         if valid.dim() == 5:
             _check(valid, "valid", (b, s, 1, h, w))
@@ -161,7 +175,7 @@ def reprojection_loss(
             if sources is None:
                 raise ValueError("automask needs sources (B, S, 3, H, W) or a precomputed identity error")
             _check(sources, "sources", (b, s, 3, h, w))
-            identity = identity_error(target, sources, alpha, generator)
+            identity = identity_error(target, sources, alpha, generator, error_fn)
         _check(identity, "identity", (b, s, h, w))
         candidates = torch.cat([identity.to(error.dtype), error], dim=1)
     else:

@@ -1,0 +1,54 @@
+"""The scale step: metric depth from the Ground-CNN's camera height (mode `height`) or none."""
+
+from __future__ import annotations
+
+import torch
+
+SCALE_MODES = ("height", "none")
+
+
+def depth_scale(height: torch.Tensor, camera_height: float, mode: str) -> torch.Tensor:
+    """Per-image factor s (B,): h_c / h_t for mode `height`, ones for `none`.
+
+    Args:
+        height: (B,) the Ground-CNN's camera height h_t (metres, > 0).
+        camera_height: the calibrated camera height h_c in metres.
+        mode: one of SCALE_MODES.
+    """
+    if mode not in SCALE_MODES:
+        raise ValueError(f"scale mode must be one of {SCALE_MODES}, got {mode!r}")
+    if height.dim() != 1:
+        raise ValueError(f"height must have shape (B,), got {tuple(height.shape)}")
+    if mode == "none":
+        return torch.ones_like(height)
+    if camera_height <= 0:
+        raise ValueError(f"camera_height must be positive (metres), got {camera_height}")
+    return camera_height / height
+
+
+def apply_scale(depth: torch.Tensor, height: torch.Tensor, camera_height: float, mode: str) -> torch.Tensor:
+    """Depth used in every loss: s D_t with s = h_c / h_t per image (mode `height`), D_t for `none`.
+
+    The gradient flows into h_t, which is what ties the depth scale to the camera height.
+
+    Args:
+        depth: (B, 1, H, W) depth D_t in the network's units.
+        height: (B,) predicted camera height h_t.
+        camera_height: calibrated h_c in metres.
+        mode: "height" or "none".
+
+    Returns:
+        (B, 1, H, W) scaled depth.
+
+    >>> apply_scale(torch.ones(1, 1, 2, 2), torch.tensor([2.0]), 1.0, "height")[0, 0, 0, 0].item()
+    0.5
+    """
+    if mode not in SCALE_MODES:
+        raise ValueError(f"scale mode must be one of {SCALE_MODES}, got {mode!r}")
+    if depth.dim() != 4 or depth.shape[1] != 1:
+        raise ValueError(f"depth must have shape (B, 1, H, W), got {tuple(depth.shape)}")
+    if height.shape != (depth.shape[0],):
+        raise ValueError(f"height must have shape ({depth.shape[0]},), got {tuple(height.shape)}")
+    if mode == "none":
+        return depth
+    return depth * depth_scale(height, camera_height, mode).view(-1, 1, 1, 1)

@@ -1,0 +1,80 @@
+"""The Ground-CNN: a ResNet on the target image regressing residuals of the calibrated ground plane."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ..geometry import ground_plane_from_residuals
+from .resnet import ResnetEncoder
+
+# KITTI's calibrated plane for a level camera (METHOD.md): normal up (-y), camera 1.65 m above the road.
+NORMAL_PRIOR = (0.0, -1.0, 0.0)
+HEIGHT_PRIOR = 1.65
+# Units of the head's raw outputs (dr, ds, dh): the residuals are raw * scale. A unit activation is
+# 0.02 rad (1.15 deg) of pitch or roll and 5 cm of height, so the typical 1-2 deg pitch changes of a
+# driving car (0.02-0.035 rad) and a few cm of suspension travel are O(1) outputs.
+ANGLE_RESIDUAL_SCALE = 0.02
+HEIGHT_RESIDUAL_SCALE = 0.05
+HEAD_HIDDEN = 256
+
+
+class GroundNet(nn.Module):
+    """Ground-CNN: ResNet -> global average pooling -> Linear-ReLU-Linear -> (dr, ds, dh).
+
+    The plane is N = R_x(dr) R_z(ds) N_bar, h = h_bar + dh (geometry.ground_plane_from_residuals),
+    with N_bar, h_bar the fixed calibrated prior. The head's last layer starts at zero (weights
+    and bias), so an untrained network returns the prior exactly.
+
+    Args:
+        input_downsample: average-pool the image by this integer factor before the encoder
+            (1 = the paper's full resolution). The plane is one global quantity, so a coarser
+            input is a cheap option when training time matters.
+
+    forward(image (B, 3, H, W) in [0, 1]) -> dict of float32 tensors:
+        normal (B, 3) unit, in the camera frame; height (B,) metres;
+        residuals (B, 3) (dr rad, ds rad, dh m).
+    """
+
+    def __init__(
+        self,
+        num_layers: int = 18,
+        pretrained: bool = False,
+        normal_prior: tuple[float, float, float] = NORMAL_PRIOR,
+        height_prior: float = HEIGHT_PRIOR,
+        angle_scale: float = ANGLE_RESIDUAL_SCALE,
+        height_scale: float = HEIGHT_RESIDUAL_SCALE,
+        input_downsample: int = 1,
+        weights_path: str | None = None,
+    ):
+        super().__init__()
+        prior = torch.as_tensor(normal_prior, dtype=torch.float32)
+        if prior.shape != (3,) or abs(prior.norm().item() - 1.0) > 1e-4:
+            raise ValueError(f"normal_prior must be a unit 3-vector, got {normal_prior}")
+        if height_prior <= 0:
+            raise ValueError(f"height_prior must be positive (metres above the road), got {height_prior}")
+        if input_downsample < 1:
+            raise ValueError(f"input_downsample must be a positive integer, got {input_downsample}")
+        self.encoder = ResnetEncoder(num_layers, pretrained, num_input_images=1, weights_path=weights_path)
+        channels = self.encoder.num_ch_enc[-1]
+        self.head = nn.Sequential(nn.Linear(channels, HEAD_HIDDEN), nn.ReLU(inplace=True), nn.Linear(HEAD_HIDDEN, 3))
+        nn.init.zeros_(self.head[-1].weight)
+        nn.init.zeros_(self.head[-1].bias)
+        self.register_buffer("normal_prior", prior)
+        self.height_prior = float(height_prior)
+        self.register_buffer("residual_scale", torch.tensor([angle_scale, angle_scale, height_scale]), persistent=False)
+        self.input_downsample = int(input_downsample)
+
+    def forward(self, image: torch.Tensor) -> dict[str, torch.Tensor]:
+        if image.dim() != 4 or image.shape[1] != 3:
+            raise ValueError(f"image must have shape (B, 3, H, W), got {tuple(image.shape)}")
+        if self.input_downsample > 1:
+            image = F.avg_pool2d(image, self.input_downsample)
+        pooled = self.encoder(image)[-1].mean(dim=(2, 3))
+        # float32 residuals: in bf16 the height 1.65 m would be resolved only to about 8 mm.
+        residuals = self.head(pooled).float() * self.residual_scale
+        # Outside autocast: its bf16 matmul would round the rotated normal to about 3 significant digits.
+        with torch.autocast(device_type=residuals.device.type, enabled=False):
+            normal, height = ground_plane_from_residuals(residuals, self.normal_prior, self.height_prior)
+        return {"normal": normal, "height": height, "residuals": residuals}

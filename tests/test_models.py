@@ -1,0 +1,259 @@
+"""Specifications of roadsfm.models: the ResNet encoder, Depth-CNN, Pose-CNN and Ground-CNN."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+import torchvision
+
+from roadsfm.geometry import invert_transform, pose_vec_to_transform
+from roadsfm.models import DepthNet, GroundNet, PoseNet, ResnetEncoder, default_weights_path, disp_to_depth
+from roadsfm.models.ground import ANGLE_RESIDUAL_SCALE, HEIGHT_RESIDUAL_SCALE
+
+H, W = 64, 128
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    """One intra-op thread: these tiny networks run no faster on two, and far slower on a shared, busy machine."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture
+def images():
+    g = torch.Generator().manual_seed(0)
+    return torch.rand(2, 3, H, W, generator=g), torch.rand(2, 3, H, W, generator=g)
+
+
+@pytest.fixture
+def hub_dir(tmp_path, monkeypatch):
+    """A torch hub cache holding a randomly initialised torchvision ResNet-18 under the ImageNet file name."""
+    monkeypatch.setattr(torch.hub, "get_dir", lambda: str(tmp_path))
+    torch.manual_seed(0)
+    state = torchvision.models.resnet18(weights=None).state_dict()
+    path = default_weights_path(18)
+    path.parent.mkdir(parents=True)
+    torch.save(state, path)
+    return state
+
+
+# --- encoder ------------------------------------------------------------------------------
+
+
+def test_encoder_gives_five_levels_with_resnet18_channels_and_strides(images):
+    features = ResnetEncoder()(images[0])
+    assert [f.shape[1] for f in features] == [64, 64, 128, 256, 512]
+    assert [(f.shape[2], f.shape[3]) for f in features] == [(H // 2**i, W // 2**i) for i in range(1, 6)]
+
+
+def test_encoder_for_two_images_takes_six_channels(images):
+    encoder = ResnetEncoder(num_input_images=2)
+    assert encoder.conv1.in_channels == 6
+    with pytest.raises(ValueError, match="images"):
+        encoder(images[0])
+
+
+def test_pretrained_encoder_loads_the_weights_from_the_torch_hub_cache(hub_dir):
+    encoder = ResnetEncoder(pretrained=True)
+    assert torch.equal(encoder.conv1.weight, hub_dir["conv1.weight"])
+    assert torch.equal(encoder.layer4[1].conv2.weight, hub_dir["layer4.1.conv2.weight"])
+
+
+def test_pretrained_pair_encoder_duplicates_and_halves_the_first_conv(hub_dir):
+    weight = ResnetEncoder(pretrained=True, num_input_images=2).conv1.weight
+    assert torch.equal(weight[:, :3], hub_dir["conv1.weight"] / 2) and torch.equal(weight[:, 3:], weight[:, :3])
+
+
+def test_pretrained_pair_encoder_on_two_equal_images_responds_as_the_single_image_encoder(hub_dir, images):
+    single, pair = ResnetEncoder(pretrained=True).eval(), ResnetEncoder(pretrained=True, num_input_images=2).eval()
+    x = images[0]
+    with torch.no_grad():
+        assert torch.allclose(pair(torch.cat([x, x], 1))[-1], single(x)[-1], atol=1e-4)
+
+
+def test_pretrained_encoder_reads_an_explicit_weights_file(tmp_path, monkeypatch):
+    monkeypatch.setattr(torch.hub, "get_dir", lambda: str(tmp_path / "empty"))
+    state = torchvision.models.resnet18(weights=None).state_dict()
+    torch.save(state, tmp_path / "weights.pth")
+    encoder = ResnetEncoder(pretrained=True, weights_path=tmp_path / "weights.pth")
+    assert torch.equal(encoder.bn1.running_var, state["bn1.running_var"])
+
+
+def test_missing_pretrained_weights_raise_an_error_saying_where_to_put_them(tmp_path, monkeypatch):
+    monkeypatch.setattr(torch.hub, "get_dir", lambda: str(tmp_path))
+    with pytest.raises(FileNotFoundError) as error:
+        DepthNet(pretrained=True)
+    message = str(error.value)
+    assert str(tmp_path / "checkpoints" / "resnet18-f37072fd.pth") in message
+    assert "IMAGENET1K_V1" in message and "pretrained=false" in message
+
+
+def test_unsupported_depth_of_resnet_is_rejected():
+    with pytest.raises(ValueError, match="num_layers"):
+        ResnetEncoder(num_layers=20)
+
+
+# --- Depth-CNN ----------------------------------------------------------------------------
+
+
+def test_depth_net_gives_sigmoid_disparity_at_four_scales(images):
+    disps = DepthNet()(images[0])
+    assert [d.shape for d in disps] == [(2, 1, H // 2**s, W // 2**s) for s in range(4)]
+    assert all(d.dtype == torch.float32 and 0 < d.min() and d.max() < 1 for d in disps)
+
+
+def test_depth_net_rejects_a_size_not_divisible_by_32():
+    with pytest.raises(ValueError, match="multiples of 32"):
+        DepthNet()(torch.rand(1, 3, 60, 128))
+
+
+def test_disp_to_depth_maps_zero_and_one_to_the_depth_range():
+    depth = disp_to_depth(torch.tensor([0.0, 1.0]), 0.1, 100.0)
+    assert torch.allclose(depth, torch.tensor([100.0, 0.1]))
+    net = DepthNet(min_depth=0.5, max_depth=50.0)
+    assert torch.allclose(net.disp_to_depth(torch.tensor([0.0, 1.0])), torch.tensor([50.0, 0.5]))
+
+
+def test_depth_net_scales_subset_selects_the_heads(images):
+    disps = DepthNet(scales=(0,))(images[0])
+    assert len(disps) == 1 and disps[0].shape == (2, 1, H, W)
+
+
+def test_depth_net_gives_the_same_disparity_in_channels_last(images):
+    torch.manual_seed(0)
+    net = DepthNet().eval()
+    with torch.no_grad():
+        reference = net(images[0])[0]
+        net = net.to(memory_format=torch.channels_last)
+        out = net(images[0].contiguous(memory_format=torch.channels_last))[0]
+    assert torch.allclose(out, reference, atol=1e-5)
+
+
+def test_depth_net_under_bf16_autocast_returns_float32_close_to_fp32(images):
+    torch.manual_seed(0)
+    net = DepthNet().eval()
+    with torch.no_grad():
+        reference = net(images[0])[0]
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            out = net(images[0])[0]
+    assert out.dtype == torch.float32
+    assert (out - reference).abs().max() < 0.02
+
+
+def test_depth_net_backpropagates_into_the_encoder(images):
+    net = DepthNet()
+    sum(d.mean() for d in net(images[0])).backward()
+    assert net.encoder.conv1.weight.grad.abs().sum() > 0
+
+
+# --- Pose-CNN -----------------------------------------------------------------------------
+
+
+def test_pose_net_gives_small_axis_angle_and_translation_at_initialisation(images):
+    axis_angle, translation = PoseNet()(*images)
+    assert axis_angle.shape == (2, 3) and translation.shape == (2, 3)
+    # outputs are scaled by 0.01 (Monodepth2): an untrained net is near the identity motion
+    assert axis_angle.abs().max() < 0.05 and translation.abs().max() < 0.05
+
+
+def test_pose_net_feeds_pairs_in_temporal_order_and_inverts_for_a_future_source(images):
+    torch.manual_seed(0)
+    net = PoseNet().eval()
+    target, source = images
+    with torch.no_grad():
+        past = net.transform(target, source, source_before_target=True)
+        aa, tr = net(source, target)  # temporal order (I_s, I_t): the paper's T_{t->t-1} directly
+        assert torch.allclose(past, pose_vec_to_transform(aa, tr), atol=1e-6)
+        future = net.transform(target, source, source_before_target=False)
+        aa, tr = net(target, source)  # temporal order (I_t, I_s): T_{s->t}, inverted (METHOD.md)
+        assert torch.allclose(future, invert_transform(pose_vec_to_transform(aa, tr)), atol=1e-6)
+
+
+def test_pose_net_gives_mutually_inverse_transforms_for_swapped_roles(images):
+    torch.manual_seed(0)
+    net = PoseNet().eval()
+    a, b = images
+    with torch.no_grad():
+        b_T_a = net.transform(a, b, source_before_target=True)  # target a, source b before it
+        a_T_b = net.transform(b, a, source_before_target=False)  # target b, source a after it
+    assert torch.allclose(b_T_a @ a_T_b, torch.eye(4).expand(2, 4, 4), atol=1e-6)
+
+
+def test_pose_net_batched_transforms_equal_one_transform_per_source(images):
+    torch.manual_seed(0)
+    net = PoseNet().eval()
+    target, source = images
+    sources = torch.stack([source, target.flip(-1)], dim=1)
+    with torch.no_grad():
+        batched = net.transforms(target, sources, source_before_target=[True, False])
+        first = net.transform(target, sources[:, 0], source_before_target=True)
+        second = net.transform(target, sources[:, 1], source_before_target=False)
+    assert batched.shape == (2, 2, 4, 4)
+    assert torch.allclose(batched[:, 0], first, atol=1e-6) and torch.allclose(batched[:, 1], second, atol=1e-6)
+
+
+def test_pose_net_batched_transforms_need_one_flag_per_source(images):
+    with pytest.raises(ValueError, match="source_before_target"):
+        PoseNet().transforms(images[0], images[1][:, None], source_before_target=[True, False])
+
+
+def test_pose_net_under_bf16_autocast_returns_a_float32_transform(images):
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        T = PoseNet().transform(*images, source_before_target=True)
+    assert T.dtype == torch.float32 and T.shape == (2, 4, 4)
+
+
+# --- Ground-CNN ---------------------------------------------------------------------------
+
+
+def test_ground_net_starts_exactly_at_the_prior(images):
+    out = GroundNet(normal_prior=(0.0, -1.0, 0.0), height_prior=1.7)(images[0])
+    assert torch.equal(out["normal"], torch.tensor([[0.0, -1.0, 0.0]] * 2))
+    assert torch.equal(out["height"], torch.tensor([1.7, 1.7]))
+    assert torch.equal(out["residuals"], torch.zeros(2, 3))
+
+
+def test_ground_net_head_learns_from_the_first_step(images):
+    net = GroundNet()
+    out = net(images[0])
+    (out["height"].sum() + out["normal"][:, 2].sum()).backward()
+    assert net.head[-1].weight.grad.abs().sum() > 0
+
+
+def test_ground_net_unit_outputs_are_two_hundredths_of_a_radian_and_five_centimetres(images):
+    net = GroundNet()
+    with torch.no_grad():
+        net.head[-1].bias.copy_(torch.tensor([1.0, 0.0, 1.0]))
+    out = net(images[0])
+    assert ANGLE_RESIDUAL_SCALE == 0.02 and HEIGHT_RESIDUAL_SCALE == 0.05
+    assert torch.allclose(out["residuals"][0], torch.tensor([0.02, 0.0, 0.05]))
+    assert torch.allclose(out["height"], torch.tensor([1.70, 1.70]))
+    # pitch turns the normal within the y-z plane, keeping it a unit vector
+    assert torch.allclose(out["normal"][0], torch.tensor([0.0, -torch.cos(torch.tensor(0.02)), -torch.sin(torch.tensor(0.02))]))
+
+
+def test_ground_net_under_bf16_autocast_returns_float32_plane(images):
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = GroundNet()(images[0])
+    assert all(v.dtype == torch.float32 for v in out.values())
+    assert torch.equal(out["height"], torch.full((2,), 1.65))
+
+
+def test_ground_net_with_downsampled_input_gives_the_same_output_shapes(images):
+    out = GroundNet(input_downsample=2)(images[0])
+    assert out["normal"].shape == (2, 3) and out["height"].shape == (2,)
+
+
+def test_ground_net_rejects_a_non_unit_normal_prior():
+    with pytest.raises(ValueError, match="normal_prior"):
+        GroundNet(normal_prior=(0.0, -2.0, 0.0))
+
+
+def test_networks_accept_any_batch_size_smoke():
+    x = torch.rand(3, 3, H, W)
+    assert DepthNet()(x)[0].shape[0] == 3
+    assert PoseNet().transform(x, x, True).shape == (3, 4, 4)
+    assert GroundNet()(x[:1])["height"].shape == (1,)
