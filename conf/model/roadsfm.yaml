@@ -20,3 +20,5 @@ frame_ids: ${data.frame_ids}
 camera_height: ${camera_height}
 nonfinite: raise   # raise | skip
 log_images_every_n_epochs: 1
+channels_last: true          # NHWC convolutions (oneDNN on CPU, tensor cores on GPU)
+compile_photometric: false   # torch.compile the SSIM + L1 error: faster steps after a ~30 s compile

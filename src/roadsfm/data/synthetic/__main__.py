@@ -1,0 +1,85 @@
+"""`python -m roadsfm.data.synthetic`: generate a synthetic road world in KITTI layouts, with a progress bar."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .config import WorldConfig, preset
+from .writer import generate_world
+
+
+def _split_counts(n: int, frames: int) -> dict:
+    """N sequences of `frames` frames: the last one is test, the one before val, the rest train
+    (two sequences: train and test, val reuses test; one: it serves every split)."""
+    if n >= 3:
+        return {"train_frames": (frames,) * (n - 2), "val_frames": (frames,), "test_frames": (frames,)}
+    if n == 2:
+        return {"train_frames": (frames,), "val_frames": (), "test_frames": (frames,)}
+    return {"train_frames": (frames,), "val_frames": (), "test_frames": ()}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m roadsfm.data.synthetic", description=__doc__)
+    p.add_argument("--out", required=True, help="output folder (replaced atomically if it exists)")
+    p.add_argument("--preset", choices=["default", "tiny"], default=None,
+                   help="start from a named world; other options override it")
+    p.add_argument("--sequences", type=int, default=None, help="number of sequences (>= 1)")
+    p.add_argument("--frames", type=int, default=None, help="frames per sequence (>= 3)")
+    p.add_argument("--width", type=int, default=None, help="image width in pixels (>= 16; any value, "
+                   "but the networks need multiples of 32)")
+    p.add_argument("--height", type=int, default=None, help="image height in pixels (>= 16)")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--camera-height", type=float, default=None, help="metres above the road (default 1.65)")
+    p.add_argument("--supersample", type=int, default=None, help="anti-aliasing samples per axis, 1..4 (default 2)")
+    p.add_argument("--no-lidar", action="store_true", help="skip the velodyne scans")
+    p.add_argument("--threads", type=int, default=None, help="torch threads a renderer (default 1)")
+    p.add_argument("--workers", type=int, default=None, help="rendering processes (default 1; preset default: 2)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    return p
+
+
+def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) -> WorldConfig:
+    base = preset(args.preset) if args.preset else WorldConfig()
+    changes = {}
+    if (args.sequences is None) != (args.frames is None) and not args.preset:
+        if args.sequences is None:
+            args.sequences = len(base.all_frames)
+        else:
+            args.frames = 200
+    if args.sequences is not None or args.frames is not None:
+        n = args.sequences if args.sequences is not None else len(base.all_frames)
+        frames = args.frames if args.frames is not None else max(base.all_frames)
+        if n < 1:
+            parser.error(f"--sequences must be >= 1, got {n}")
+        if frames < 3:
+            parser.error(f"--frames must be >= 3, got {frames}")
+        changes.update(_split_counts(n, frames))
+    for key in ("width", "height", "seed", "camera_height", "supersample", "threads", "workers"):
+        value = getattr(args, key)
+        if value is not None:
+            changes[key] = value
+    if args.no_lidar:
+        changes["lidar"] = False
+    if changes and not args.preset:
+        changes["name"] = "custom"
+    try:
+        return base.replace(**changes)
+    except ValueError as err:
+        # WorldConfig names the field; map it to the option a user typed.
+        msg = str(err).replace("camera_height", "--camera-height")
+        for key in ("width", "height", "supersample", "frames"):
+            msg = msg.replace(f"{key} must", f"--{key} must")
+        parser.error(msg)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    config = config_from_args(args, parser)
+    generate_world(args.out, config, progress=not args.quiet)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,172 @@
+"""Parameters of a synthetic road world (`WorldConfig`), its named presets and its cache hash."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from dataclasses import dataclass, field
+
+import numpy as np
+
+# KITTI's normalised intrinsics (Monodepth2 uses fx/W = 0.58, fy/H = 1.92).
+KITTI_FX_FACTOR = 0.58
+KITTI_FY_FACTOR = 1.92
+# KITTI's camera height above the road (Geiger et al. 2013, the ego car's setup).
+KITTI_CAMERA_HEIGHT = 1.65
+# KITTI records at 10 Hz.
+FRAME_RATE_HZ = 10.0
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """Everything that decides the content of a world: equal configs give byte-identical files.
+
+    Sequences are listed per split as frame counts; their ids are assigned in the order
+    train, val, test (so `train_frames=(300, 300)` gives sequences 00 and 01 for training).
+    An empty val or test part makes that split reuse the last sequence that exists
+    (a one-sequence world serves every split).
+    """
+
+    name: str = "custom"
+    width: int = 640
+    height: int = 192
+    train_frames: tuple[int, ...] = (200, 200)
+    val_frames: tuple[int, ...] = (100,)
+    test_frames: tuple[int, ...] = (200,)
+    seed: int = 0
+    camera_height: float = KITTI_CAMERA_HEIGHT
+    fx_factor: float = KITTI_FX_FACTOR
+    fy_factor: float = KITTI_FY_FACTOR
+    # Absolute overrides in pixels; None keeps fx = fx_factor W, cx = (W - 1) / 2 (the centre
+    # under the pixel-centre convention of docs/DESIGN.md), and likewise for y.
+    fx: float | None = None
+    fy: float | None = None
+    cx: float | None = None
+    cy: float | None = None
+    supersample: int = 2  # s x s colour samples a pixel; depth and masks come from the pixel centre
+    lidar: bool = True
+    # Splits whose sequences get velodyne scans: depth evaluation (Eigen path) needs them on val and
+    # test; on the training part they would be ~1.7 MB a frame that nothing reads.
+    lidar_splits: tuple[str, ...] = ("val", "test")
+    lidar_azimuth_step_deg: float = 0.2  # HDL-64E spins at 10 Hz with about 0.08-0.17 deg steps; 0.2 halves the files
+    # Motion and suspension.
+    speed_min: float = 0.3  # m/frame while moving (KITTI at 10 Hz: about 3-15 m/s)
+    speed_max: float = 1.5
+    stops_per_km: float = 2.0
+    pitch_amplitude_deg: float = 1.2
+    roll_amplitude_deg: float = 0.8
+    height_amplitude_m: float = 0.03
+    moving_vehicles_per_km: float = 12.0
+    max_render_distance: float = 160.0  # objects beyond this are culled; the ground goes on
+    max_depth: float = 200.0  # depth PNG pixels beyond this are written as 0 (no depth)
+    raw_date: str = "2011_01_01"  # KITTI-raw-like date folder of the synthetic drives
+    threads: int = 1  # torch threads while generating; 1 is robust on a shared 2-core machine (see docs/bench/synthetic.md)
+    workers: int = 1  # processes rendering in parallel (frames are independent: same bytes for any value)
+    extra: dict = field(default_factory=dict, compare=False, hash=False)
+
+    def __post_init__(self) -> None:
+        for key in ("width", "height"):
+            value = getattr(self, key)
+            if not isinstance(value, int) or value < 16:
+                raise ValueError(f"{key} must be an integer >= 16, got {value!r}")
+        if self.camera_height <= 0.3:
+            raise ValueError(f"camera_height must be above 0.3 m, got {self.camera_height}")
+        for split in self.lidar_splits:
+            if split not in ("train", "val", "test"):
+                raise ValueError(f"lidar_splits holds train, val or test, got {split!r}")
+        if self.supersample < 1 or self.supersample > 4:
+            raise ValueError(f"supersample must be in 1..4, got {self.supersample}")
+        if not 0 < self.speed_min <= self.speed_max:
+            raise ValueError(f"need 0 < speed_min <= speed_max, got {self.speed_min}, {self.speed_max}")
+        frames = self.all_frames
+        if not frames:
+            raise ValueError("a world needs at least one sequence (train_frames, val_frames, test_frames all empty)")
+        for n in frames:
+            if int(n) < 3:
+                raise ValueError(f"every sequence needs at least 3 frames, got {n}")
+        if len(frames) > 100:
+            raise ValueError(f"at most 100 sequences (odometry ids 00..99), got {len(frames)}")
+
+    @property
+    def all_frames(self) -> tuple[int, ...]:
+        return tuple(self.train_frames) + tuple(self.val_frames) + tuple(self.test_frames)
+
+    def split_sequences(self) -> dict[str, list[int]]:
+        """Sequence ids of each split (train, val, test)."""
+        n_tr, n_va, n_te = len(self.train_frames), len(self.val_frames), len(self.test_frames)
+        ids = {
+            "train": list(range(n_tr)),
+            "val": list(range(n_tr, n_tr + n_va)),
+            "test": list(range(n_tr + n_va, n_tr + n_va + n_te)),
+        }
+        last = n_tr + n_va + n_te - 1
+        for key in ("val", "test", "train"):
+            if not ids[key]:
+                ids[key] = [last]
+        return ids
+
+    def has_lidar(self, seq: int) -> bool:
+        """Whether sequence `seq` gets velodyne scans."""
+        ids = self.split_sequences()
+        return self.lidar and any(seq in ids[split] for split in self.lidar_splits)
+
+    def intrinsics(self) -> np.ndarray:
+        """K (3, 3) in pixels of the rendered images; pixel centres at integer coordinates."""
+        fx = self.fx if self.fx is not None else self.fx_factor * self.width
+        fy = self.fy if self.fy is not None else self.fy_factor * self.height
+        cx = self.cx if self.cx is not None else (self.width - 1) / 2.0
+        cy = self.cy if self.cy is not None else (self.height - 1) / 2.0
+        return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]], dtype=np.float64)
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d.pop("threads")  # how fast, not what: excluded from the hash
+        d.pop("workers")
+        d.pop("extra")
+        for key in ("train_frames", "val_frames", "test_frames"):
+            d[key] = [int(n) for n in d[key]]
+        d["lidar_splits"] = list(d["lidar_splits"])
+        return d
+
+    def short_hash(self) -> str:
+        """8 hex digits identifying the world's content (used as the cache folder suffix)."""
+        blob = json.dumps(self.to_dict(), sort_keys=True).encode()
+        return hashlib.sha1(blob).hexdigest()[:8]
+
+    def replace(self, **changes) -> "WorldConfig":
+        return dataclasses.replace(self, **changes)
+
+
+def preset(name: str) -> WorldConfig:
+    """Named worlds.
+
+    - "default": 640x192, 6 training sequences of 200 frames, a validation sequence of 150 and a
+      1000-frame test sequence whose path (907 m) exceeds 800 m, the longest KITTI odometry segment;
+      2350 frames, a few minutes on 2 cores (docs/bench/synthetic.md).
+    - "tiny": 160x64, three short sequences, for tests (seconds).
+    """
+    if name == "default":
+        return WorldConfig(
+            name="default",
+            width=640,
+            height=192,
+            train_frames=(200,) * 6,
+            val_frames=(150,),
+            test_frames=(1000,),  # 907 m: the KITTI odometry metric needs segments up to 800 m
+            seed=2024,
+            workers=2,
+        )
+    if name == "tiny":
+        return WorldConfig(
+            name="tiny",
+            width=160,
+            height=64,
+            train_frames=(12, 12),
+            val_frames=(8,),
+            test_frames=(10,),
+            seed=7,
+            lidar_splits=("train", "val", "test"),
+            lidar_azimuth_step_deg=0.4,
+        )
+    raise ValueError(f"unknown preset {name!r}; known presets: 'default', 'tiny'")

@@ -1,0 +1,152 @@
+"""Ego-motion along the road (speed profile with stops, suspension pitch/roll/height) and moving vehicles."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .scene import CAR_COLOURS, LANE_WIDTH, Objects, Road, _Builder, add_car
+
+START_MARGIN = 30.0  # m of road behind the first frame, so nothing starts at the road's end
+
+
+def speed_profile(rng: np.random.Generator, n_frames: int, v_min: float, v_max: float, stops_per_km: float) -> np.ndarray:
+    """Distance travelled between consecutive frames (n_frames,), m/frame; entry 0 is 0.
+
+    Cruise speeds are drawn in [v_min, v_max] and changed smoothly (at most 0.04 m/frame^2,
+    about 4 m/s^2 at 10 Hz); a stop brakes to 0, waits 5-15 frames and pulls away.
+    """
+    accel = 0.04
+    v = float(rng.uniform(v_min, v_max))
+    target = v
+    out = np.zeros(n_frames)
+    travelled = 0.0
+    hold = 0
+    next_change = int(rng.integers(30, 120))
+    next_stop = float(rng.exponential(1000.0 / max(stops_per_km, 1e-6))) if stops_per_km > 0 else float("inf")
+    stopping = False
+    for f in range(1, n_frames):
+        if hold > 0:
+            hold -= 1
+            v = 0.0
+            if hold == 0:
+                stopping = False
+                target = float(rng.uniform(v_min, v_max))
+        else:
+            if not stopping and travelled >= next_stop:
+                stopping = True
+                target = 0.0
+            if not stopping and f >= next_change:
+                target = float(rng.uniform(v_min, v_max))
+                next_change = f + int(rng.integers(30, 120))
+            v = v + float(np.clip(target - v, -accel, accel))
+            if stopping and v <= 1e-9:
+                v = 0.0
+                hold = int(rng.integers(5, 16))
+                next_stop = travelled + float(rng.exponential(1000.0 / stops_per_km))
+        out[f] = v
+        travelled += v
+    return out
+
+
+@dataclass
+class Trajectory:
+    """Per-frame camera state: world_T_cam (n, 4, 4) camera-to-world, arc length s (n,), and the
+    plane of the road in each camera frame as normal (n, 3) and height (n,) (N^T P + h = 0, N up)."""
+
+    world_T_cam: np.ndarray
+    s: np.ndarray
+    normal: np.ndarray
+    height: np.ndarray
+
+
+def _suspension(rng: np.random.Generator, n: int, amplitude: float, accel: np.ndarray | None = None, gain: float = 0.0) -> np.ndarray:
+    """A smooth oscillation (n,) with peaks near `amplitude`: three sinusoids of 0.4-2.5 s periods at 10 Hz."""
+    f = np.arange(n)
+    out = np.zeros(n)
+    weights = np.array([0.5, 0.3, 0.2])
+    for w in weights:
+        period = float(rng.uniform(8, 30))  # 0.8-3 s: the body modes of a car (about 1 Hz) and slower swells
+        out += w * np.sin(2 * math.pi * f / period + float(rng.uniform(0, 2 * math.pi)))
+    out *= amplitude
+    if accel is not None:
+        out += gain * accel
+    return np.clip(out, -1.6 * amplitude, 1.6 * amplitude)
+
+
+def make_trajectory(road: Road, rng: np.random.Generator, n_frames: int, cfg) -> Trajectory:
+    """Drive the rightmost lane with a random speed profile; pitch dips when braking (suspension)."""
+    step = speed_profile(rng, n_frames, cfg.speed_min, cfg.speed_max, cfg.stops_per_km)
+    s = START_MARGIN + np.cumsum(step)
+    if s[-1] > road.total_length - 60.0:
+        raise ValueError(f"road of {road.total_length:.0f} m too short for a {s[-1]:.0f} m drive")
+    x, y, th = road.point_at(s, np.full(n_frames, road.ego_offset()))
+    accel = np.gradient(step)
+    pitch = np.radians(_suspension(rng, n_frames, cfg.pitch_amplitude_deg, accel, gain=-10.0))
+    roll = np.radians(_suspension(rng, n_frames, cfg.roll_amplitude_deg))
+    dh = _suspension(rng, n_frames, cfg.height_amplitude_m)
+    T = np.zeros((n_frames, 4, 4))
+    normals = np.zeros((n_frames, 3))
+    heights = np.zeros(n_frames)
+    for i in range(n_frames):
+        c, sn = math.cos(th[i]), math.sin(th[i])
+        # Level camera: x right, y down, z forward (along the heading).
+        base = np.array([[sn, 0.0, c], [-c, 0.0, sn], [0.0, -1.0, 0.0]])
+        cp, sp = math.cos(pitch[i]), math.sin(pitch[i])
+        cr, sr = math.cos(roll[i]), math.sin(roll[i])
+        rx = np.array([[1, 0, 0], [0, cp, -sp], [0, sp, cp]])  # pitch about the camera's x axis
+        rz = np.array([[cr, -sr, 0], [sr, cr, 0], [0, 0, 1]])  # roll about its optical axis
+        R = base @ rx @ rz
+        T[i, :3, :3] = R
+        T[i, :3, 3] = (x[i], y[i], cfg.camera_height + dh[i])
+        T[i, 3, 3] = 1.0
+        # World plane z = 0 has upward normal e_z; in the camera frame N = R^T e_z and h = camera z.
+        normals[i] = R.T @ np.array([0.0, 0.0, 1.0])
+        heights[i] = T[i, 2, 3]
+    return Trajectory(T, s, normals, heights)
+
+
+@dataclass
+class Traffic:
+    """Moving vehicles: start arc length s0 (m,), speed (m,) in m/frame (negative = oncoming),
+    lateral offset d (m,), colour (m, 3), length (m,)."""
+
+    s0: np.ndarray
+    speed: np.ndarray
+    d: np.ndarray
+    colour: np.ndarray
+    length: np.ndarray
+
+    def objects_at(self, road: Road, frame: int) -> Objects:
+        b = _Builder()
+        for i in range(len(self.s0)):
+            s = self.s0[i] + self.speed[i] * frame
+            if s < 5.0 or s > road.total_length - 5.0:
+                continue
+            x, y, th = road.point_at(s, self.d[i])
+            yaw = float(th) + (math.pi if self.speed[i] < 0 else 0.0)
+            add_car(b, float(x), float(y), yaw, self.colour[i], True, float(self.length[i]))
+        return b.build()
+
+
+def make_traffic(road: Road, rng: np.random.Generator, per_km: float) -> Traffic:
+    """Oncoming cars in the left lanes; on three-lane roads also cars overtaking in the middle lane."""
+    span = road.total_length
+    n = int(rng.poisson(per_km * span / 1000.0)) + 2
+    s0, speed, d, colour, length = [], [], [], [], []
+    for _ in range(n):
+        oncoming = road.n_lanes == 2 or rng.random() < 0.6
+        if oncoming:
+            lane = road.drive_half - LANE_WIDTH / 2
+            v = -float(rng.uniform(0.6, 1.4))
+        else:
+            lane = -road.drive_half + 1.5 * LANE_WIDTH  # middle lane, same direction
+            v = float(rng.uniform(1.6, 2.0))  # faster than the ego car's top speed: it never rear-ends us
+        s0.append(float(rng.uniform(0, span)))
+        speed.append(v)
+        d.append(lane)
+        colour.append(CAR_COLOURS[int(rng.integers(len(CAR_COLOURS)))])
+        length.append(float(rng.uniform(3.9, 4.8)))
+    return Traffic(np.array(s0), np.array(speed), np.array(d), np.array(colour).reshape(-1, 3), np.array(length))

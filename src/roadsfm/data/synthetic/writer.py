@@ -1,0 +1,315 @@
+"""Writes a world to disk in KITTI's odometry and raw layouts (atomically), and caches worlds by config hash."""
+
+from __future__ import annotations
+
+import concurrent.futures
+import contextlib
+import fcntl
+import json
+import multiprocessing
+import os
+import shutil
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from . import lidar
+from .config import FRAME_RATE_HZ, WorldConfig
+from .world import SequenceWorld
+
+COMPLETE_MARKER = "COMPLETE"  # written last; a world folder without it is incomplete
+STEREO_BASELINE = 0.54  # m, KITTI's colour/grey stereo baseline (P1, P3 are written for completeness only)
+CALIB_TIME = "01-Jan-2011 00:00:00"
+
+
+def _fmt(values, spec: str = "%.12e") -> str:
+    return " ".join(spec % float(v) for v in np.asarray(values, dtype=np.float64).reshape(-1))
+
+
+def projection_matrices(K: np.ndarray) -> list[np.ndarray]:
+    """P0..P3 (3, 4) of the rectified rig: cameras 0 and 2 coincide (so P2 = [K | 0]), 1 and 3 sit
+    STEREO_BASELINE to the right, as KITTI writes them: P = K [I | t] with t = (-b, 0, 0)."""
+    P0 = np.hstack([K, np.zeros((3, 1))])
+    P1 = P0.copy()
+    P1[0, 3] = -K[0, 0] * STEREO_BASELINE
+    return [P0, P1, P0.copy(), P1.copy()]
+
+
+def write_odometry_calib(path: Path, K: np.ndarray) -> None:
+    P = projection_matrices(K)
+    Tr = lidar.cam_T_velo()[:3]
+    lines = [f"P{i}: {_fmt(P[i])}" for i in range(4)] + [f"Tr: {_fmt(Tr)}"]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def write_raw_calib(date_dir: Path, K: np.ndarray, width: int, height: int) -> None:
+    """calib_cam_to_cam.txt, calib_velo_to_cam.txt, calib_imu_to_velo.txt in KITTI raw's text format."""
+    P = projection_matrices(K)
+    cam = [f"calib_time: {CALIB_TIME}", f"corner_dist: {_fmt([0.0995], '%e')}"]
+    for i in range(4):
+        T = [0.0, 0.0, 0.0] if i in (0, 2) else [-STEREO_BASELINE, 0.0, 0.0]
+        cam += [
+            f"S_{i:02d}: {_fmt([width, height], '%e')}",
+            f"K_{i:02d}: {_fmt(K, '%e')}",
+            f"D_{i:02d}: {_fmt(np.zeros(5), '%e')}",  # rendered images have no lens distortion
+            f"R_{i:02d}: {_fmt(np.eye(3), '%e')}",
+            f"T_{i:02d}: {_fmt(T, '%e')}",
+            f"S_rect_{i:02d}: {_fmt([width, height], '%e')}",
+            f"R_rect_{i:02d}: {_fmt(np.eye(3), '%e')}",
+            f"P_rect_{i:02d}: {_fmt(P[i], '%e')}",
+        ]
+    (date_dir / "calib_cam_to_cam.txt").write_text("\n".join(cam) + "\n")
+    velo = [
+        f"calib_time: {CALIB_TIME}",
+        f"R: {_fmt(lidar.VELO_TO_CAM_R, '%e')}",
+        f"T: {_fmt(lidar.VELO_TO_CAM_T, '%e')}",
+        f"delta_f: {_fmt([0.0, 0.0], '%e')}",
+        f"delta_c: {_fmt([0.0, 0.0], '%e')}",
+    ]
+    (date_dir / "calib_velo_to_cam.txt").write_text("\n".join(velo) + "\n")
+    imu = [f"calib_time: {CALIB_TIME}", f"R: {_fmt(lidar.IMU_TO_VELO_R, '%e')}", f"T: {_fmt(lidar.IMU_TO_VELO_T, '%e')}"]
+    (date_dir / "calib_imu_to_velo.txt").write_text("\n".join(imu) + "\n")
+
+
+def _timestamps(date: str, n: int) -> str:
+    """KITTI raw timestamps ('YYYY-MM-DD hh:mm:ss.fffffffff'), 10 Hz from noon."""
+    day = date.replace("_", "-")
+    lines = []
+    for f in range(n):
+        ns = int(round(f * 1e9 / FRAME_RATE_HZ))
+        sec = 12 * 3600 + ns // 10**9
+        lines.append(f"{day} {sec // 3600:02d}:{sec // 60 % 60:02d}:{sec % 60:02d}.{ns % 10**9:09d}")
+    return "\n".join(lines) + "\n"
+
+
+def write_depth_png(path: Path, depth: np.ndarray) -> None:
+    """KITTI depth PNG: uint16, round(metres x 256), 0 = no depth. depth (H, W) float metres."""
+    enc = np.clip(np.round(depth.astype(np.float64) * 256.0), 0, 65535).astype(np.uint16)
+    enc[depth <= 0] = 0
+    _imwrite(path, enc)
+
+
+def _imwrite(path: Path, array: np.ndarray) -> None:
+    if not cv2.imwrite(str(path), array):
+        raise OSError(f"could not write {path}")
+
+
+def _link_or_copy(src: Path, dst: Path) -> None:
+    try:
+        os.link(src, dst)
+    except OSError:
+        shutil.copyfile(src, dst)
+
+
+def drive_name(config: WorldConfig, seq: int) -> str:
+    return f"{config.raw_date}_drive_{seq + 1:04d}_sync"
+
+
+def is_complete(path: Path) -> bool:
+    return (Path(path) / COMPLETE_MARKER).is_file()
+
+
+def _layout(root: Path, config: WorldConfig, seq: int) -> tuple[Path, Path]:
+    """(odometry sequence folder, raw drive folder) of sequence seq."""
+    return root / "odometry" / "sequences" / f"{seq:02d}", root / "raw" / config.raw_date / drive_name(config, seq)
+
+
+def _write_sequence_meta(root: Path, config: WorldConfig, seq: int, n_frames: int) -> dict:
+    """Folders and per-sequence files (calib, times, poses, planes, timestamps); returns the world.json entry."""
+    world = SequenceWorld(config, seq, n_frames)
+    odo, drive = _layout(root, config, seq)
+    subs = [odo / k for k in ("image_2", "depth_2", "road_2", "dynamic_2")]
+    subs += [drive / "image_02" / "data", drive / "road_02" / "data", drive / "oxts"]
+    if config.has_lidar(seq):
+        subs.append(drive / "velodyne_points" / "data")
+    for d in subs:
+        d.mkdir(parents=True, exist_ok=True)
+    write_odometry_calib(odo / "calib.txt", world.K)
+    (odo / "times.txt").write_text("".join(f"{f / FRAME_RATE_HZ:e}\n" for f in range(n_frames)))
+    traj = world.trajectory
+    first_inv = np.linalg.inv(traj.world_T_cam[0])
+    poses = [first_inv @ T for T in traj.world_T_cam]  # camera-to-world of frame 0: 0_T_i
+    (root / "odometry" / "poses").mkdir(parents=True, exist_ok=True)
+    (root / "odometry" / "poses" / f"{seq:02d}.txt").write_text("".join(_fmt(T[:3], "%e") + "\n" for T in poses))
+    (odo / "planes_2.txt").write_text(
+        "".join(f"{n[0]:.9f} {n[1]:.9f} {n[2]:.9f} {h:.9f}\n" for n, h in zip(traj.normal, traj.height))
+    )
+    stamps = _timestamps(config.raw_date, n_frames)
+    for sub in ("image_02", "road_02", "oxts") + (("velodyne_points",) if config.has_lidar(seq) else ()):
+        (drive / sub / "timestamps.txt").write_text(stamps)
+    steps = np.linalg.norm(np.diff(traj.world_T_cam[:, :3, 3], axis=0), axis=1)
+    return {
+        "id": seq,
+        "odometry": f"{seq:02d}",
+        "raw_date": config.raw_date,
+        "raw_drive": drive_name(config, seq),
+        "frames": n_frames,
+        "path_length_m": float(steps.sum()),
+        "stopped_frames": int(np.sum(steps < 0.05)),
+        "lanes": world.road.n_lanes,
+        "road_width_m": world.road.width,
+        "parking": list(world.road.parking),
+        "static_objects": len(world.static),
+        "moving_vehicles": len(world.traffic.s0),
+        "lidar": config.has_lidar(seq),
+    }
+
+
+_WORLDS: dict = {}  # per process: the SequenceWorld of the last (config, seq), reused across chunks
+
+
+def _write_frames(root: Path, config: WorldConfig, seq: int, n_frames: int, first: int, stop: int) -> int:
+    """Render and write frames first..stop-1 of sequence seq (every frame is independent of the others,
+    so chunks may run in any process and order); returns the number written."""
+    key = (config, seq, n_frames)
+    if key not in _WORLDS:
+        _WORLDS.clear()
+        _WORLDS[key] = SequenceWorld(config, seq, n_frames)
+    world = _WORLDS[key]
+    odo, drive = _layout(root, config, seq)
+    scans = config.has_lidar(seq)
+    with _torch_threads(config.threads):
+        for f in range(first, stop):
+            fr = world.render(f)
+            name, raw_name = f"{f:06d}.png", f"{f:010d}.png"
+            _imwrite(odo / "image_2" / name, np.ascontiguousarray(fr.image[..., ::-1]))
+            write_depth_png(odo / "depth_2" / name, fr.depth)
+            _imwrite(odo / "road_2" / name, fr.road.astype(np.uint8) * 255)
+            _imwrite(odo / "dynamic_2" / name, fr.dynamic.astype(np.uint8) * 255)
+            _link_or_copy(odo / "image_2" / name, drive / "image_02" / "data" / raw_name)
+            _link_or_copy(odo / "road_2" / name, drive / "road_02" / "data" / raw_name)
+            if scans:
+                lidar.scan(world, f).tofile(drive / "velodyne_points" / "data" / f"{f:010d}.bin")
+    return stop - first
+
+
+CHUNK_FRAMES = 25  # frames a task in parallel generation: amortises building the sequence (~0.2 s)
+
+
+def _render_all(root: Path, config: WorldConfig, bar) -> None:
+    frames = config.all_frames
+    tasks = [(seq, n, f0, min(f0 + CHUNK_FRAMES, n)) for seq, n in enumerate(frames) for f0 in range(0, n, CHUNK_FRAMES)]
+    if config.workers <= 1 or len(tasks) == 1:
+        for seq, n, f0, f1 in tasks:
+            bar.update(_write_frames(root, config, seq, n, f0, f1))
+        return
+    # Processes, not threads: on a shared 2-core machine two single-threaded renderers keep both
+    # cores busy where one 2-thread OpenMP renderer stalls on a busy core (docs/bench/synthetic.md).
+    ctx = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(max_workers=config.workers, mp_context=ctx) as pool:
+        futures = [pool.submit(_write_frames, root, config, seq, n, f0, f1) for seq, n, f0, f1 in tasks]
+        for fut in concurrent.futures.as_completed(futures):
+            bar.update(fut.result())
+
+
+def _write_splits(root: Path, config: WorldConfig, seqs: dict[str, list[int]]) -> None:
+    """Monodepth2 split files: raw (`<date>/<drive> <frame> l`) and odom (`<seq> <frame> l`).
+
+    train and val list only frames whose -1 and +1 neighbours exist (Monodepth2's convention);
+    test lists every frame.
+    """
+    frames = config.all_frames
+    raw_dir, odo_dir = root / "splits" / "synthetic", root / "splits" / "synthetic_odom"
+    raw_dir.mkdir(parents=True, exist_ok=True)
+    odo_dir.mkdir(parents=True, exist_ok=True)
+    for split, ids in seqs.items():
+        raw_lines, odo_lines = [], []
+        for seq in ids:
+            rng = range(frames[seq]) if split == "test" else range(1, frames[seq] - 1)
+            folder = f"{config.raw_date}/{drive_name(config, seq)}"
+            raw_lines += [f"{folder} {f} l" for f in rng]
+            odo_lines += [f"{seq} {f} l" for f in rng]
+        (raw_dir / f"{split}_files.txt").write_text("\n".join(raw_lines) + "\n")
+        (odo_dir / f"{split}_files.txt").write_text("\n".join(odo_lines) + "\n")
+
+
+@contextlib.contextmanager
+def _torch_threads(n: int):
+    old = torch.get_num_threads()
+    torch.set_num_threads(max(1, int(n)))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(old)
+
+
+def generate_world(out_dir: str | os.PathLike, config: WorldConfig, progress: bool = True) -> Path:
+    """Render `config` into out_dir (odometry/, raw/, splits/, world.json); returns out_dir.
+
+    Atomic: everything goes into a temporary sibling folder, the COMPLETE marker is written last,
+    then the folder is renamed into place (replacing an existing out_dir).
+    """
+    out_dir = Path(out_dir).absolute()
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out_dir.parent / f".{out_dir.name}.tmp-{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir()
+    start = time.time()
+    try:
+        with _torch_threads(config.threads):
+            date_dir = tmp / "raw" / config.raw_date
+            date_dir.mkdir(parents=True)
+            K = config.intrinsics()
+            write_raw_calib(date_dir, K, config.width, config.height)
+            frames = config.all_frames
+            bar = tqdm(total=sum(frames), desc=f"synthetic world {out_dir.name}", unit="frame", disable=not progress)
+            sequences = [_write_sequence_meta(tmp, config, i, n) for i, n in enumerate(frames)]
+            _render_all(tmp, config, bar)
+            bar.close()
+            seqs = config.split_sequences()
+            _write_splits(tmp, config, seqs)
+            meta = {
+                "name": config.name,
+                "config": config.to_dict(),
+                "hash": config.short_hash(),
+                "splits": seqs,
+                "sequences": sequences,
+                "image_size": {"width": config.width, "height": config.height},
+                "K": K.tolist(),
+                "camera_height": config.camera_height,
+                "frame_rate_hz": FRAME_RATE_HZ,
+            }
+            (tmp / "world.json").write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
+            (tmp / COMPLETE_MARKER).write_text(config.short_hash() + "\n")
+        if out_dir.exists():
+            old = out_dir.parent / f".{out_dir.name}.old-{os.getpid()}"
+            out_dir.rename(old)
+            tmp.rename(out_dir)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            tmp.rename(out_dir)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    if progress:
+        print(f"wrote {out_dir} in {time.time() - start:.1f} s")
+    return out_dir
+
+
+def world_path(root: str | os.PathLike, config: WorldConfig) -> Path:
+    """Where ensure_world keeps `config`: root/<name>-<short hash>."""
+    return Path(root).absolute() / f"{config.name}-{config.short_hash()}"
+
+
+def ensure_world(root: str | os.PathLike, config: WorldConfig, progress: bool = True) -> Path:
+    """The cached world of `config` under root, generated if missing or incomplete, never regenerated
+    when complete. Safe for concurrent callers (e.g. DDP ranks): an exclusive flock on
+    root/.<name>-<hash>.lock serialises them, and whoever comes second finds the world complete."""
+    path = world_path(root, config)
+    if is_complete(path):
+        return path
+    path.parent.mkdir(parents=True, exist_ok=True)
+    lock_path = path.parent / f".{path.name}.lock"
+    with open(lock_path, "a+") as lock:
+        fcntl.flock(lock.fileno(), fcntl.LOCK_EX)
+        try:
+            if not is_complete(path):
+                generate_world(path, config, progress=progress)
+        finally:
+            fcntl.flock(lock.fileno(), fcntl.LOCK_UN)
+    return path
