@@ -13,6 +13,7 @@ eval_batch_size: null
 num_workers: 2
 persistent_workers: true
 frame_ids: [0, -1, 1]
+test_frame_ids: [0]   # the world's test lists hold every frame (evaluate.py pairs them itself)
 color_augment: true
 flip_augment: true
 missing_mask: error   # error | skip_homography

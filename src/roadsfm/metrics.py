@@ -12,8 +12,8 @@ import torch
 import torch.nn.functional as F
 from torchmetrics import Metric
 
-from roadsfm.evaluation.depth import MAX_DEPTH, MIN_DEPTH, compute_depth_errors
-from roadsfm.evaluation.homography import homography_grid_error
+from roadsfm.evaluation.depth import MAX_DEPTH_M, MIN_DEPTH_M, compute_depth_errors
+from roadsfm.evaluation.homography import dense_homography_error
 from roadsfm.geometry import plane_homography, rotation_angle
 
 DEPTH_KEYS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
@@ -59,15 +59,15 @@ class TrainingValidationMetrics(Metric):
                 pred = raw[i, 0]
                 if pred.shape != gt.shape:
                     pred = F.interpolate(pred[None, None], size=gt.shape, mode="bilinear", align_corners=False)[0, 0]
-                valid = (gt > MIN_DEPTH) & (gt < MAX_DEPTH)
+                valid = (gt > MIN_DEPTH_M) & (gt < MAX_DEPTH_M)
                 if valid.sum() < 10:
                     continue
                 g, p = gt[valid], pred[valid]
                 ratio = torch.median(g) / torch.median(p)
-                self._add_depth("median", g, (p * ratio).clamp(MIN_DEPTH, MAX_DEPTH))
+                self._add_depth("median", g, (p * ratio).clamp(MIN_DEPTH_M, MAX_DEPTH_M))
                 if height is not None:
                     metric = p * (camera_height / height[i])
-                    self._add_depth("height", g, metric.clamp(MIN_DEPTH, MAX_DEPTH))
+                    self._add_depth("height", g, metric.clamp(MIN_DEPTH_M, MAX_DEPTH_M))
         if has("has_pose_gt"):
             sel = batch["has_pose_gt"].flatten().bool()
             gt_T = batch["pose_gt"][sel, 1:].double()
@@ -91,7 +91,8 @@ class TrainingValidationMetrics(Metric):
                 masks = batch["road_mask"][both, 0] > 0.5
                 for j in range(H_gt.shape[0]):
                     if masks[j].any():
-                        self._add("homography", torch.as_tensor(homography_grid_error(H_pred[j], H_gt[j], masks[j])))
+                        error = dense_homography_error(H_pred[j].cpu().numpy(), H_gt[j].cpu().numpy(), masks[j].cpu().numpy())
+                        self._add("homography", torch.tensor(error))
 
     def compute(self) -> dict[str, torch.Tensor]:
         result = {}
