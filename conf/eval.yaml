@@ -18,6 +18,6 @@ device: cpu
 batch_size: 4
 precision: 32   # 32 or bf16 (networks only; geometry stays float32)
 vo_sequences: null        # null: the dataset's test sequences (KITTI odometry: 09, 10)
-homography_pairs: null    # path of a pairs file written by `python -m roadsfm.evaluation.pairs`; null: built and cached
+homography_pairs: null    # folder of pairs written by `python -m roadsfm.evaluation.pairs`; null: built into the run folder
 max_frames: null          # cap frames per sequence (quick looks)
 progress: true            # progress bars over long sequences

@@ -75,3 +75,20 @@ def test_checkpoint_from_elsewhere_is_a_clear_error(tmp_path):
     torch.save({"state_dict": {}}, foreign)
     with pytest.raises(ValueError, match="carries no roadsfm_config"):
         load_model(foreign)
+
+
+def test_pairs_command_writes_one_pairs_file_per_sequence(tiny_world, tmp_path, capsys):
+    from roadsfm.evaluation.pairs import load_pairs, main, pairs_file
+
+    assert main(["--root", str(tiny_world / "odometry"), "--sequences", "03", "--out", str(tmp_path)]) == 0
+    pairs = load_pairs(pairs_file(tmp_path, "03"))
+    assert "sequence 03:" in capsys.readouterr().out
+    for pair in pairs:  # 160x64 frames rarely give 50 spread inliers; any pair kept must satisfy the rule
+        assert len(pair.pts_t) > 50
+
+
+def test_pairs_command_names_a_missing_sequence(tiny_world, tmp_path):
+    from roadsfm.evaluation.pairs import main
+
+    with pytest.raises(SystemExit):
+        main(["--root", str(tiny_world / "odometry"), "--sequences", "42", "--out", str(tmp_path)])

@@ -16,6 +16,9 @@ data:
   persistent_workers: true
 model:
   compile_photometric: true
+optim:
+  optimizer:
+    lr: 5.0e-4   # from scratch for ~700 steps: the Pose-CNN's 0.01-scaled translation must reach metres
 trainer:
   precision: bf16-mixed
   max_epochs: 5

@@ -112,6 +112,28 @@ def bench_train(height: int, width: int, batch_size: int, precision: str, steps:
     return result
 
 
+def bench_infer(height: int, width: int, precision: str, steps: int, warmup: int, overrides=None) -> dict:
+    """Depth-CNN inference at batch 1 (Monodepth2's anchor) and the whole model's per-pair inference."""
+    model, _ = build_module(overrides)
+    model.eval()
+    image = torch.rand(1, 3, height, width)
+    source = torch.rand(1, 3, height, width)
+    autocast = (lambda: torch.autocast("cpu", dtype=torch.bfloat16)) if precision == "bf16" else nullcontext
+
+    def depth_only():
+        with torch.no_grad(), autocast():
+            model.depth_net(model._layout(image))
+
+    def full_pair():
+        with torch.no_grad(), autocast():
+            model.predict(image, source)
+
+    depth_s = _median_time(depth_only, steps, warmup)
+    pair_s = _median_time(full_pair, steps, warmup)
+    return {"height": height, "width": width, "precision": precision, "depth_fps": 1 / depth_s,
+            "depth_pose_ground_fps": 1 / pair_s}
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(prog="python -m roadsfm.bench", description=__doc__)
     sub = parser.add_subparsers(dest="what", required=True)
@@ -123,6 +145,12 @@ def main(argv=None) -> None:
     tr.add_argument("--warmup", type=int, default=3)
     tr.add_argument("--threads", type=int, default=2)
     tr.add_argument("--override", action="append", default=[], help="Hydra override, e.g. experiment=monodepth2")
+    inf = sub.add_parser("infer", help="inference frames/s at batch 1")
+    inf.add_argument("--sizes", default="640x192")
+    inf.add_argument("--precision", default="fp32,bf16")
+    inf.add_argument("--steps", type=int, default=30)
+    inf.add_argument("--warmup", type=int, default=5)
+    inf.add_argument("--threads", type=int, default=2)
     sub.add_parser("render", help="synthetic world renderer frames/s").add_argument("--frames", type=int, default=20)
     sub.add_parser("eval", help="evaluation frames/s")
     args = parser.parse_args(argv)
@@ -133,6 +161,13 @@ def main(argv=None) -> None:
             for precision in args.precision.split(","):
                 result = bench_train(height, width, args.batch_size, precision, args.steps, args.warmup, args.override)
                 print(json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in result.items()}), flush=True)
+    elif args.what == "infer":
+        torch.set_num_threads(args.threads)
+        for size in args.sizes.split(","):
+            width, height = (int(x) for x in size.lower().split("x"))
+            for precision in args.precision.split(","):
+                result = bench_infer(height, width, precision, args.steps, args.warmup)
+                print(json.dumps({k: round(v, 3) if isinstance(v, float) else v for k, v in result.items()}), flush=True)
     elif args.what == "render":
         from roadsfm.data.synthetic.bench import benchmark_render
 

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import os
 from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from roadsfm.atomic import atomic_path
 from roadsfm.geometry import plane_homography, warp_by_homography
 
 
@@ -58,11 +58,9 @@ def write_png(path: str | Path, image: np.ndarray) -> Path:
     import cv2
 
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}.png")
-    if not cv2.imwrite(str(tmp), np.ascontiguousarray(image[..., ::-1])):
-        raise OSError(f"could not write image {path}")
-    os.replace(tmp, path)
+    with atomic_path(path, suffix=".png") as tmp:
+        if not cv2.imwrite(str(tmp), np.ascontiguousarray(image[..., ::-1])):
+            raise OSError(f"could not write image {path}")
     return path
 
 

@@ -4,11 +4,12 @@ road masks and velodyne scans. Every failure is a `DatasetError` that names the 
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 from PIL import Image, UnidentifiedImageError
+
+from roadsfm.atomic import atomic_path
 
 # KITTI's depth PNG convention: uint16, metres x 256, 0 = no measurement.
 DEPTH_PNG_SCALE = 256.0
@@ -97,17 +98,8 @@ def read_velodyne(path: str | os.PathLike) -> np.ndarray:
 def atomic_write_png(path: str | os.PathLike, array: np.ndarray) -> None:
     """Write `array` as PNG through a temporary file in the same folder and a rename, so that a crash or a
     parallel reader never sees half a file (and skip-existing logic never trusts a partial one)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".png.tmp", dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_path(path, suffix=".png") as tmp:
         Image.fromarray(array).save(tmp, format="PNG")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def write_depth_png(path: str | os.PathLike, depth: np.ndarray) -> None:

@@ -7,10 +7,11 @@ Poses everywhere are camera-to-world of the first frame, `0_T_i` (KITTI pose fil
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from roadsfm.atomic import atomic_path
 
 # KITTI devkit (evaluate_odometry.cpp): segment lengths in metres and the step between start frames.
 SEGMENT_LENGTHS_M = (100.0, 200.0, 300.0, 400.0, 500.0, 600.0, 700.0, 800.0)
@@ -111,17 +112,8 @@ def read_pose_file(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, boo
 def write_pose_file(path: str | os.PathLike, poses: np.ndarray) -> None:
     """Write (N, 4, 4) or (N, 3, 4) camera-to-world poses as a 12-column KITTI pose file (atomic)."""
     poses = check_rigid(poses)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            np.savetxt(fh, poses[:, :3, :].reshape(-1, 12), fmt="%.9e")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_path(path) as tmp:
+        np.savetxt(tmp, poses[:, :3, :].reshape(-1, 12), fmt="%.9e")
 
 
 def umeyama_alignment(src: np.ndarray, dst: np.ndarray, with_scale: bool = True) -> tuple[np.ndarray, np.ndarray, float]:

@@ -6,12 +6,13 @@ RANSAC at 0.5 px, leave more than 50 inliers spread evenly over the road. Built 
 from __future__ import annotations
 
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Hashable, Iterable
 
 import numpy as np
+
+from roadsfm.atomic import atomic_path
 
 from .baselines import fit_homography_ransac, match_features
 
@@ -124,15 +125,8 @@ def save_pairs(path: str | os.PathLike, pairs: list[HomographyPair]) -> Path:
         "pts_s": np.concatenate([p.pts_s for p in pairs]) if pairs else np.zeros((0, 2)),
         "H_ransac": np.stack([p.H_ransac for p in pairs]) if pairs else np.zeros((0, 3, 3)),
     }
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        np.savez(fh, **arrays)  # a file object: np.savez would append .npz to a temporary name
     return path
 
 
@@ -178,3 +172,65 @@ def score_on_pairs(pairs: list[HomographyPair], homographies: list[np.ndarray | 
     entry = summarise_pair_errors(per_pair, np.concatenate(everything) if everything else None)
     entry["failures"] = failures
     return entry, np.asarray(per_pair)
+
+
+def pairs_file(directory: str | os.PathLike, sequence: str) -> Path:
+    """Where the validation pairs of one sequence live inside a pairs folder."""
+    return Path(directory) / f"homography_pairs_{sequence}.npz"
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m roadsfm.evaluation.pairs --root ODOMETRY_ROOT --sequences 09 10 --out DIR`.
+
+    Builds the homography validation pairs of each sequence (road keypoints matched, RANSAC at
+    0.5 px, more than 50 inliers spread over the road) from a KITTI odometry-layout tree with road
+    masks, and writes DIR/homography_pairs_<seq>.npz, so that every method is scored on the same pairs
+    (evaluate.py homography_pairs=DIR).
+    """
+    import argparse
+
+    from tqdm.auto import tqdm
+
+    from roadsfm.data.io import read_image, read_mask
+    from roadsfm.data.kitti.odometry import KittiOdometryLayout
+    from roadsfm.data.masks import MaskRule
+
+    parser = argparse.ArgumentParser(prog="python -m roadsfm.evaluation.pairs", description=main.__doc__)
+    parser.add_argument("--root", required=True, help="odometry root holding sequences/NN/ (synthetic: WORLD/odometry)")
+    parser.add_argument("--sequences", nargs="+", default=["09", "10"])
+    parser.add_argument("--out", required=True, help="folder for homography_pairs_<seq>.npz")
+    parser.add_argument("--camera", default="color", choices=["color", "gray"])
+    parser.add_argument("--mask-folder", default="road_{cam}", help="mask folder beside the image folder")
+    parser.add_argument("--max-frames", type=int, default=None)
+    args = parser.parse_args(argv)
+    layout = KittiOdometryLayout(args.root, camera=args.camera)
+    rule = MaskRule(folder=args.mask_folder)
+    for seq in args.sequences:
+        folder = layout.image_path(seq, 0, "l").parent
+        if not folder.is_dir():
+            parser.error(f"--sequences: {seq}: image folder {folder} does not exist")
+        n = len([p for p in folder.iterdir() if p.suffix in (".png", ".jpg")])
+        n = min(n, args.max_frames) if args.max_frames else n
+        bar = tqdm(total=n, desc=f"pairs {seq}")
+        missing = 0
+
+        def frames():
+            nonlocal missing
+            for f in range(n):
+                image_path = layout.image_path(seq, f, "l")
+                mask_path = rule.mask_path(image_path, layout.root)
+                bar.update(1)
+                if not mask_path.is_file():
+                    missing += 1
+                    continue
+                yield str(f), read_image(image_path), read_mask(mask_path) > 0
+
+        pairs = build_homography_pairs(frames())
+        bar.close()
+        path = save_pairs(pairs_file(args.out, seq), pairs)
+        print(f"sequence {seq}: {len(pairs)} pairs from {n} frames ({missing} without a road mask) -> {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -8,7 +8,6 @@ ground.*.
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 
 import cv2
@@ -17,6 +16,8 @@ import matplotlib
 matplotlib.use("Agg")  # files only, no display: safe on servers and in tests
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+
+from roadsfm.atomic import atomic_path  # noqa: E402
 
 from .depth import DEPTH_METRICS  # noqa: E402
 from .homography import apply_homography  # noqa: E402
@@ -126,16 +127,9 @@ def format_tables(metrics: dict) -> str:
 def save_figure(fig, path: str | os.PathLike) -> Path:
     """Save a matplotlib figure as PNG through a temporary file + os.replace, close it, return the path."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".png.tmp", dir=path.parent)
-    os.close(fd)
     try:
-        fig.savefig(tmp, format="png", dpi=FIGURE_DPI, bbox_inches="tight")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+        with atomic_path(path, suffix=".png") as tmp:
+            fig.savefig(tmp, format="png", dpi=FIGURE_DPI, bbox_inches="tight")
     finally:
         plt.close(fig)
     return path

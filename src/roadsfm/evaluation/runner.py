@@ -32,9 +32,11 @@ from .baselines import OrbVisualOdometry, estimate_road_homography
 from .depth import DEPTH_METRICS, eigen_image_errors
 from .ground import ground_normal_errors, plane_from_depth
 from .homography import dense_homography_error
+from roadsfm.atomic import atomic_write_text
+
 from .metrics_io import set_metric, write_metrics_json
 from .odometry import ALIGN_MODES, chain_relative_poses, kitti_odometry_errors
-from .pairs import build_homography_pairs, load_pairs, save_pairs, score_on_pairs
+from .pairs import build_homography_pairs, load_pairs, pairs_file, save_pairs, score_on_pairs
 
 log = logging.getLogger(__name__)
 
@@ -337,7 +339,7 @@ def _frame_stream(data, seq, frames) -> Iterator[tuple[str, np.ndarray, np.ndarr
 
 
 def _evaluate_homography(seq, pred, data, frames, gt_poses, gt_planes, K_native, cfg, metrics, figures, out_dir, progress):
-    pairs_path = Path(cfg.homography_pairs) if cfg.get("homography_pairs") else out_dir / f"homography_pairs_{seq}.npz"
+    pairs_path = pairs_file(cfg.homography_pairs if cfg.get("homography_pairs") else out_dir, seq)
     if pairs_path.is_file():
         pairs = load_pairs(pairs_path)
     else:
@@ -473,8 +475,6 @@ def _evaluate_raw(model, data, cfg, metrics, figures, out_dir, wanted, precision
 
 
 def _write_report(path: Path, cfg: DictConfig, tables: str, figures: list[Path], out_dir: Path) -> None:
-    from .metrics_io import atomic_write_text
-
     lines = [
         "# roadsfm evaluation",
         "",
