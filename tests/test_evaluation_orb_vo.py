@@ -60,3 +60,23 @@ def test_featureless_frame_repeats_the_last_motion_and_is_counted(seq06):
     # steps 2 (into the black frame) and 3 (out of it) have no matches
     assert result.repeated == 2
     assert np.allclose(steps[2], steps[1]) and np.allclose(steps[3], steps[1])
+
+
+def test_a_failing_essential_matrix_solver_repeats_the_last_motion(seq06, monkeypatch):
+    import cv2
+
+    images, K, _ = seq06
+    real = cv2.findEssentialMat
+    calls = {"n": 0}
+
+    def flaky(*args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == 3:  # OpenCV's five-point solver asserts on degenerate samples
+            raise cv2.error("solvePoly: degenerate")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(cv2, "findEssentialMat", flaky)
+    result = OrbVisualOdometry(K).run(images[:5])
+    steps = _steps(result.poses)
+    assert result.repeated >= 1 and len(result.poses) == 5
+    assert np.allclose(steps[2], steps[1])

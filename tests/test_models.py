@@ -257,3 +257,27 @@ def test_networks_accept_any_batch_size_smoke():
     assert DepthNet()(x)[0].shape[0] == 3
     assert PoseNet().transform(x, x, True).shape == (3, 4, 4)
     assert GroundNet()(x[:1])["height"].shape == (1,)
+
+
+def test_depth_net_init_depth_sets_the_starting_depth():
+    torch.manual_seed(0)
+    net = DepthNet(init_depth=10.0).eval()
+    with torch.no_grad():
+        depth = net.disp_to_depth(net(torch.rand(1, 3, 64, 128))[0])
+    assert torch.allclose(depth.median(), torch.tensor(10.0), rtol=0.1)
+
+
+def test_depth_net_rejects_init_depth_outside_its_range():
+    with pytest.raises(ValueError, match="init_depth"):
+        DepthNet(init_depth=200.0)
+
+
+def test_pose_net_output_scale_multiplies_the_decoder_outputs(images):
+    torch.manual_seed(0)
+    small = PoseNet(output_scale=0.01).eval()
+    large = PoseNet(output_scale=0.25).eval()
+    large.load_state_dict(small.state_dict())
+    with torch.no_grad():
+        aa_s, tr_s = small(*images)
+        aa_l, tr_l = large(*images)
+    assert torch.allclose(tr_l, 25 * tr_s, rtol=1e-4, atol=1e-7) and torch.allclose(aa_l, 25 * aa_s, rtol=1e-4, atol=1e-7)

@@ -1,7 +1,7 @@
 # @package _global_
 # The CPU quickstart (README's main command): the default synthetic world (generated on first use),
-# trained at 320x96 with the networks in bf16 for about 15 minutes on 2 cores; from scratch (no
-# ImageNet weights on an offline machine). Evaluate it with
+# trained at 320x96 with the networks in bf16 for at most 16 minutes on 2 cores; from scratch (no
+# ImageNet weights on an offline machine), otherwise the paper's settings. Evaluate it with
 #   python evaluate.py ckpt_path=logs/train_quickstart/runs/<run>/checkpoints/last.ckpt data.height=96 data.width=320
 defaults:
   - override /data: synthetic
@@ -16,9 +16,6 @@ data:
   persistent_workers: true
 model:
   compile_photometric: true
-optim:
-  optimizer:
-    lr: 5.0e-4   # from scratch for ~700 steps: the Pose-CNN's 0.01-scaled translation must reach metres
 trainer:
   precision: bf16-mixed
   max_epochs: 5

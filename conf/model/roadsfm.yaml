@@ -6,16 +6,20 @@ depth_net:
   pretrained: false
   min_depth: 0.1
   max_depth: 100.0
+  init_depth: null     # metres to start at; null: Monodepth2's initialisation
 pose_net:
   _target_: roadsfm.models.PoseNet
   num_layers: 18
   pretrained: ${model.depth_net.pretrained}
+  output_scale: 0.01   # Monodepth2's scaling of the pose decoder's outputs
 ground_net:
   _target_: roadsfm.models.GroundNet
   num_layers: 18
   pretrained: ${model.depth_net.pretrained}
   normal_prior: ${normal_prior}
   height_prior: ${camera_height}
+  angle_scale: 0.02    # rad of pitch / roll per unit of the head's output
+  height_scale: 0.05   # m of camera height per unit
 frame_ids: ${data.frame_ids}
 camera_height: ${camera_height}
 nonfinite: raise   # raise | skip

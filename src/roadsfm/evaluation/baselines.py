@@ -158,7 +158,10 @@ class OrbVisualOdometry:
         p1 = np.array([kp1[m.trainIdx].pt for m in good], dtype=np.float64)
         if np.median(np.linalg.norm(p1 - p0, axis=1)) < VO_STATIONARY_FLOW_PX:
             return np.eye(4), len(good), True
-        E, mask = cv2.findEssentialMat(p0, p1, self.K, cv2.RANSAC, VO_RANSAC_CONFIDENCE, VO_RANSAC_THRESHOLD_PX)
+        try:
+            E, mask = cv2.findEssentialMat(p0, p1, self.K, cv2.RANSAC, VO_RANSAC_CONFIDENCE, VO_RANSAC_THRESHOLD_PX)
+        except cv2.error:  # degenerate samples (e.g. collinear matches) make the five-point solver assert
+            return None, len(good), False
         if E is None or E.shape != (3, 3):
             return None, len(good), False
         n_in, R, t, _ = cv2.recoverPose(E, p0, p1, self.K, mask=mask)

@@ -93,10 +93,14 @@ def _homography_table(hom: dict) -> list[str]:
     for method in sorted(hom, key=lambda m: {"ours": 0, "orb": 1, "sift": 2}.get(m, 9)):
         e = hom[method]
         rows.append([METHOD_LABELS.get(method, method), _fmt(e.get("mean_px")), _fmt(e.get("median_px")),
-                     _fmt(e.get("dense_px")), _fmt(e.get("pairs")), _fmt(e.get("failures"))])
-    return ["### Road homography: reprojection error on the validation pairs (px)", "",
-            *_table(["method", "mean px", "median px", "dense road grid px (synthetic)", "pairs", "RANSAC failures"], rows),
-            "", "SURF is not in free OpenCV builds; SIFT + RANSAC stands in for the paper's SURF baseline."]
+                     _fmt(e.get("pairs")), _fmt(e.get("failures")), _fmt(e.get("dense_px")),
+                     _fmt(e.get("dense_median_px")), _fmt(e.get("dense_pairs")), _fmt(e.get("dense_failures"))])
+    return ["### Road homography error (px)", "",
+            *_table(["method", "pairs: mean px", "pairs: median px", "pairs", "pairs: RANSAC failures",
+                     "exact H, road grid: mean px", "median px", "frame pairs", "RANSAC failures"], rows),
+            "", "Pairs: the validation pairs' RANSAC inlier correspondences (METHOD.md). Exact H: synthetic data "
+            "only, distance to the exact road homography over the road pixels; a RANSAC failure counts as no motion.",
+            "SURF is not in free OpenCV builds; SIFT + RANSAC stands in for the paper's SURF baseline."]
 
 
 def _ground_table(g: dict) -> list[str]:

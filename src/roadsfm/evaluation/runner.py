@@ -338,43 +338,92 @@ def _frame_stream(data, seq, frames) -> Iterator[tuple[str, np.ndarray, np.ndarr
         yield str(f), data.image(seq, f), mask
 
 
+# on synthetic data every method is also scored against the exact H on up to this many frame pairs
+DENSE_HOMOGRAPHY_PAIRS = 200
+
+
+def _estimate_baselines(data, seq, t: int, s: int) -> dict[str, np.ndarray | None]:
+    image_t, image_s = data.image(seq, t), data.image(seq, s)
+    mask_t, mask_s = data.road_mask(seq, t), data.road_mask(seq, s)
+    return {m: estimate_road_homography(image_t, image_s, mask_t, mask_s, method=m).H for m in ("orb", "sift")}
+
+
 def _evaluate_homography(seq, pred, data, frames, gt_poses, gt_planes, K_native, cfg, metrics, figures, out_dir, progress):
+    """Every method on the RANSAC-selected validation pairs (METHOD.md) and, where the exact H is known
+    (synthetic world), on a dense grid of road pixels of evenly spaced consecutive frames."""
     pairs_path = pairs_file(cfg.homography_pairs if cfg.get("homography_pairs") else out_dir, seq)
     if pairs_path.is_file():
         pairs = load_pairs(pairs_path)
     else:
         pairs = build_homography_pairs(_frame_stream(data, seq, frames))
         save_pairs(pairs_path, pairs)
-    if not pairs:
-        set_metric(metrics, f"notes.homography.{seq}", "no validation pair passed the selection (50 inliers, spread)")
-        return
-    methods: dict[str, list] = {"orb": [], "sift": []}
+    per_pair: dict[str, np.ndarray] = {}
+    examples: dict[str, np.ndarray] = {}
+    if pairs:
+        methods: dict[str, list] = {"orb": [], "sift": []}
+        if pred is not None:
+            methods["ours"] = [pred.homographies.get(int(p.target)) for p in pairs]
+        for p in pairs:
+            for method, H in _estimate_baselines(data, seq, int(p.target), int(p.source)).items():
+                methods[method].append(H)
+        for method, Hs in methods.items():
+            entry, per_pair[method] = score_on_pairs(pairs, Hs)
+            _accumulate(metrics, f"homography.{method}", entry)
+        first = pairs[0]
+        t, s, pts_t, pts_s = int(first.target), int(first.source), first.pts_t, first.pts_s
+        examples = {m: H[0] for m, H in methods.items() if H[0] is not None}
+    else:
+        set_metric(metrics, f"notes.homography.{seq}",
+                   "no validation pair passed the selection (more than 50 RANSAC inliers at 0.5 px, spread over the road)")
+    if gt_poses is not None and gt_planes is not None:
+        dense = _dense_homography(seq, pred, data, frames, gt_poses, gt_planes, K_native, metrics)
+        if not pairs and dense is not None:
+            t, s, pts_t, pts_s, examples = dense
+    if examples:
+        figures.append(report.plot_homography_points(data.image(seq, s), pts_t, pts_s, examples, out_dir / f"homography_points_{seq}.png"))
+        figures.append(report.plot_homography_error_maps(data.image(seq, t), data.image(seq, s), data.road_mask(seq, t), examples, out_dir / f"homography_error_{seq}.png"))
+    if per_pair:
+        figures.append(report.plot_reprojection_errors(per_pair, out_dir / f"homography_reprojection_{seq}.png"))
+
+
+def _dense_homography(seq, pred, data, frames, gt_poses, gt_planes, K_native, metrics):
+    """Mean distance between each method's H p and the exact H p over the road pixels of frame t."""
+    step = max(1, (len(frames) - 1) // DENSE_HOMOGRAPHY_PAIRS)
+    targets = [f for f in frames[1::step] if data.road_mask(seq, f) is not None]
+    if not targets:
+        return None
+    errors: dict[str, list] = {"orb": [], "sift": []}
     if pred is not None:
-        methods["ours"] = [pred.homographies.get(int(p.target)) for p in pairs]
-    for p in pairs:
-        t, s = int(p.target), int(p.source)
-        image_t, image_s, mask_t = data.image(seq, t), data.image(seq, s), data.road_mask(seq, t)
-        for method in ("orb", "sift"):
-            methods[method].append(estimate_road_homography(image_t, image_s, mask_t, data.road_mask(seq, s), method=method).H)
-    per_pair = {}
-    for method, Hs in methods.items():
-        entry, errors = score_on_pairs(pairs, Hs)
-        per_pair[method] = errors
-        if gt_poses is not None and gt_planes is not None:
-            dense = []
-            for p, H in zip(pairs, Hs):
-                if H is None:
-                    continue
-                H_gt = _gt_homography(gt_poses, gt_planes, int(p.target), int(p.source), K_native)
-                dense.append(dense_homography_error(H, H_gt, data.road_mask(seq, int(p.target))))
-            entry["dense_px"] = float(np.mean(dense)) if dense else None
-        _accumulate(metrics, f"homography.{method}", entry)
-    first = pairs[0]
-    t, s = int(first.target), int(first.source)
-    Hs = {m: H[0] for m, H in methods.items() if H[0] is not None}
-    figures.append(report.plot_homography_points(data.image(seq, s), first.pts_t, first.pts_s, Hs, out_dir / f"homography_points_{seq}.png"))
-    figures.append(report.plot_homography_error_maps(data.image(seq, t), data.image(seq, s), data.road_mask(seq, t), Hs, out_dir / f"homography_error_{seq}.png"))
-    figures.append(report.plot_reprojection_errors(per_pair, out_dir / f"homography_reprojection_{seq}.png"))
+        errors["ours"] = []
+    failures = dict.fromkeys(errors, 0)
+    example = None
+    for t in targets:
+        s = t - 1
+        H_gt = _gt_homography(gt_poses, gt_planes, t, s, K_native)
+        mask = data.road_mask(seq, t)
+        estimates = _estimate_baselines(data, seq, t, s)
+        if pred is not None:
+            estimates["ours"] = pred.homographies.get(t)
+        for method, H in estimates.items():
+            if H is None:  # a RANSAC failure is scored as no motion, as on the validation pairs
+                failures[method] += 1
+                H = np.eye(3)
+            errors[method].append(dense_homography_error(H, H_gt, mask))
+        if example is None:
+            v, u = np.nonzero(mask)
+            pick = np.linspace(0, len(u) - 1, min(150, len(u))).astype(int)
+            pts_t = np.stack([u[pick], v[pick]], axis=1).astype(np.float64)
+            mapped = np.c_[pts_t, np.ones(len(pts_t))] @ H_gt.T
+            example = (t, s, pts_t, mapped[:, :2] / mapped[:, 2:], {m: H for m, H in estimates.items() if H is not None})
+    for method, values in errors.items():
+        key = f"homography.{method}"
+        from .metrics_io import get_metric
+
+        entry = dict(get_metric(metrics, key) or {"mean_px": None, "median_px": None, "pairs": 0})
+        entry.update(dense_px=float(np.mean(values)), dense_median_px=float(np.median(values)),
+                     dense_pairs=len(values), dense_failures=failures[method])
+        set_metric(metrics, key, entry)
+    return example
 
 
 def _accumulate(metrics: dict, key: str, entry: dict) -> None:

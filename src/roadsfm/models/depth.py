@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -84,7 +86,11 @@ class DepthNet(nn.Module):
         min_depth: float = MIN_DEPTH,
         max_depth: float = MAX_DEPTH,
         weights_path: str | None = None,
+        init_depth: float | None = None,
     ):
+        """init_depth: None keeps Monodepth2's initialisation (sigmoid(0): about 0.2 m with the default
+        range, a scale-free start); a depth in metres sets the disparity heads' biases so that training
+        starts at that depth, which a metric model trained from scratch for few steps needs."""
         super().__init__()
         if not 0 < min_depth < max_depth:
             raise ValueError(f"need 0 < min_depth < max_depth, got min_depth={min_depth}, max_depth={max_depth}")
@@ -92,6 +98,13 @@ class DepthNet(nn.Module):
         self.encoder = ResnetEncoder(num_layers, pretrained, num_input_images=1, weights_path=weights_path)
         self.decoder = DepthDecoder(self.encoder.num_ch_enc, tuple(scales))
         self.scales = self.decoder.scales
+        if init_depth is not None:
+            if not self.min_depth < init_depth < self.max_depth:
+                raise ValueError(f"init_depth must lie in ({min_depth}, {max_depth}) m, got {init_depth}")
+            disp = (1.0 / init_depth - 1.0 / self.max_depth) / (1.0 / self.min_depth - 1.0 / self.max_depth)
+            with torch.no_grad():
+                for head in self.decoder.dispconv.values():
+                    head[-1].bias.fill_(math.log(disp / (1.0 - disp)))  # sigmoid^-1
 
     def forward(self, image: torch.Tensor) -> list[torch.Tensor]:
         if image.dim() != 4 or image.shape[1] != 3:

@@ -18,8 +18,9 @@ POSE_DECODER_CHANNELS = 256  # Monodepth2's PoseDecoder width
 class PoseDecoder(nn.Module):
     """1x1 squeeze, two 3x3 convs with ReLU, a 1x1 conv to 6 values, mean over space, times 0.01."""
 
-    def __init__(self, in_channels: int):
+    def __init__(self, in_channels: int, output_scale: float = POSE_OUTPUT_SCALE):
         super().__init__()
+        self.output_scale = float(output_scale)
         c = POSE_DECODER_CHANNELS
         self.net = nn.Sequential(
             nn.Conv2d(in_channels, c, kernel_size=1),
@@ -34,7 +35,7 @@ class PoseDecoder(nn.Module):
     def forward(self, feature: torch.Tensor) -> torch.Tensor:
         """(B, C, h, w) deepest encoder feature -> (B, 6) float32: axis-angle (rad) then translation."""
         # float32 before the mean: the pose feeds warping grids, which bf16 would put off by pixels.
-        return POSE_OUTPUT_SCALE * self.net(feature).float().mean(dim=(2, 3))
+        return self.output_scale * self.net(feature).float().mean(dim=(2, 3))
 
 
 class PoseNet(nn.Module):
@@ -47,10 +48,16 @@ class PoseNet(nn.Module):
     `transform` applies the convention and returns T_{t->s}.
     """
 
-    def __init__(self, num_layers: int = 18, pretrained: bool = False, weights_path: str | None = None):
+    def __init__(self, num_layers: int = 18, pretrained: bool = False, weights_path: str | None = None,
+                 output_scale: float = POSE_OUTPUT_SCALE):
+        """output_scale: factor on the decoder's raw outputs (Monodepth2's 0.01, METHOD.md). A metric
+        model trained from scratch for a few hundred steps (the CPU quickstart) needs a larger one:
+        with 0.01 a translation of metres is thousands of Adam steps away."""
         super().__init__()
+        if not output_scale > 0:
+            raise ValueError(f"output_scale must be > 0, got {output_scale}")
         self.encoder = ResnetEncoder(num_layers, pretrained, num_input_images=2, weights_path=weights_path)
-        self.decoder = PoseDecoder(self.encoder.num_ch_enc[-1])
+        self.decoder = PoseDecoder(self.encoder.num_ch_enc[-1], output_scale)
 
     def forward(self, image_a: torch.Tensor, image_b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         for name, x in (("image_a", image_a), ("image_b", image_b)):
