@@ -92,3 +92,24 @@ def test_pairs_command_names_a_missing_sequence(tiny_world, tmp_path):
 
     with pytest.raises(SystemExit):
         main(["--root", str(tiny_world / "odometry"), "--sequences", "42", "--out", str(tmp_path)])
+
+
+def test_evaluate_reports_the_xi0_ablation_beside_ours(tiny_world, trained_checkpoint, tmp_path):
+    ablation_run = tmp_path / "ablation"
+    train(compose_config("train", tiny_overrides(tiny_world) + ["experiment=monodepth2", "+trainer.max_steps=1"], ablation_run))
+    overrides = eval_overrides(tiny_world) + [
+        f"ckpt_path={trained_checkpoint}", f"ablation_ckpt_path={ablation_run / 'checkpoints' / 'last.ckpt'}",
+        "evaluations=[vo]",
+    ]
+    metrics = evaluate(compose_config("eval", overrides, tmp_path / "eval"))
+    seq = next(iter(metrics["vo"]))
+    assert set(metrics["vo"][seq]) >= {"none", "scale", "7dof", "orb_vo", "monodepth2"}
+    assert set(metrics["vo"][seq]["monodepth2"]) == {"scale", "7dof"}  # no metric scale without a Ground-CNN
+
+
+def test_evaluate_logs_tables_and_figures_to_wandb_offline(tiny_world, trained_checkpoint, tmp_path, monkeypatch):
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    overrides = eval_overrides(tiny_world) + [f"ckpt_path={trained_checkpoint}", "logger=wandb", "evaluations=[ground]"]
+    evaluate(compose_config("eval", overrides, tmp_path))
+    runs = list((tmp_path / "wandb").glob("offline-run-*"))
+    assert len(runs) == 1 and any(runs[0].glob("*.wandb"))
