@@ -277,7 +277,8 @@ def plot_normal_arrows(image: np.ndarray, K: np.ndarray, gt_plane: tuple[np.ndar
     return save_figure(fig, path)
 
 
-def plot_reprojection_errors(per_pair_errors: dict[str, np.ndarray], path) -> Path:
+def plot_reprojection_errors(per_pair_errors: dict[str, np.ndarray], path,
+                             title: str = "road homography reprojection error on the validation pairs") -> Path:
     """Fig. 6 style: mean reprojection error per method (bars, median marked) and each method's per-pair
     mean errors sorted (how often a method fails badly), log scale."""
     names = list(per_pair_errors)
@@ -300,7 +301,7 @@ def plot_reprojection_errors(per_pair_errors: dict[str, np.ndarray], path) -> Pa
     ax_c.set_ylabel("per-pair mean error (px)")
     ax_c.grid(alpha=0.3, which="both")
     ax_c.legend(fontsize=8)
-    fig.suptitle("road homography reprojection error on the validation pairs", fontsize=10)
+    fig.suptitle(title, fontsize=10)
     return save_figure(fig, path)
 
 

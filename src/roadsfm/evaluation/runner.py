@@ -358,6 +358,7 @@ def _evaluate_homography(seq, pred, data, frames, gt_poses, gt_planes, K_native,
         pairs = build_homography_pairs(_frame_stream(data, seq, frames))
         save_pairs(pairs_path, pairs)
     per_pair: dict[str, np.ndarray] = {}
+    per_pair_title = "road homography reprojection error on the validation pairs"
     examples: dict[str, np.ndarray] = {}
     if pairs:
         methods: dict[str, list] = {"orb": [], "sift": []}
@@ -378,12 +379,13 @@ def _evaluate_homography(seq, pred, data, frames, gt_poses, gt_planes, K_native,
     if gt_poses is not None and gt_planes is not None:
         dense = _dense_homography(seq, pred, data, frames, gt_poses, gt_planes, K_native, metrics)
         if not pairs and dense is not None:
-            t, s, pts_t, pts_s, examples = dense
+            t, s, pts_t, pts_s, examples, per_pair = dense  # Fig. 6 from the exact-H errors instead
+            per_pair_title = "road homography error against the exact H (road pixels, synthetic frame pairs)"
     if examples:
         figures.append(report.plot_homography_points(data.image(seq, s), pts_t, pts_s, examples, out_dir / f"homography_points_{seq}.png"))
         figures.append(report.plot_homography_error_maps(data.image(seq, t), data.image(seq, s), data.road_mask(seq, t), examples, out_dir / f"homography_error_{seq}.png"))
     if per_pair:
-        figures.append(report.plot_reprojection_errors(per_pair, out_dir / f"homography_reprojection_{seq}.png"))
+        figures.append(report.plot_reprojection_errors(per_pair, out_dir / f"homography_reprojection_{seq}.png", per_pair_title))
 
 
 def _dense_homography(seq, pred, data, frames, gt_poses, gt_planes, K_native, metrics):
@@ -414,7 +416,7 @@ def _dense_homography(seq, pred, data, frames, gt_poses, gt_planes, K_native, me
             pick = np.linspace(0, len(u) - 1, min(150, len(u))).astype(int)
             pts_t = np.stack([u[pick], v[pick]], axis=1).astype(np.float64)
             mapped = np.c_[pts_t, np.ones(len(pts_t))] @ H_gt.T
-            example = (t, s, pts_t, mapped[:, :2] / mapped[:, 2:], {m: H for m, H in estimates.items() if H is not None})
+            example = [t, s, pts_t, mapped[:, :2] / mapped[:, 2:], {m: H for m, H in estimates.items() if H is not None}]
     for method, values in errors.items():
         key = f"homography.{method}"
         from .metrics_io import get_metric
@@ -423,7 +425,7 @@ def _dense_homography(seq, pred, data, frames, gt_poses, gt_planes, K_native, me
         entry.update(dense_px=float(np.mean(values)), dense_median_px=float(np.median(values)),
                      dense_pairs=len(values), dense_failures=failures[method])
         set_metric(metrics, key, entry)
-    return example
+    return (*example, {m: np.asarray(v) for m, v in errors.items()})
 
 
 def _accumulate(metrics: dict, key: str, entry: dict) -> None:
