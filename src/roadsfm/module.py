@@ -152,8 +152,9 @@ class RoadSfMModule(L.LightningModule):
     def forward(self, images: torch.Tensor) -> dict[str, torch.Tensor | list[torch.Tensor]]:
         """Network outputs for frames (B, F, 3, H, W) in [0, 1], target at index 0 (docs/DESIGN.md).
 
-        Returns disp (4 scales), depth (B,1,H,W) metric-scaled as the loss scale mode says,
-        raw_depth (before the scale step), s_T_t (B, F-1, 4, 4), normal (B,3), height (B,).
+        Returns disp (4 scales, each at its own resolution), raw_depth (4 full-resolution depths,
+        one per scale), depth (the same after the scale step of the loss scale mode),
+        s_T_t (B, F-1, 4, 4), normal (B, 3) and height (B,) (None without a Ground-CNN).
         """
         if images.dim() != 5 or images.shape[1] != len(self.frame_ids) or images.shape[2] != 3:
             raise ValueError(
