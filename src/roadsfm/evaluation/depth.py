@@ -132,7 +132,13 @@ def evaluate_eigen_depth(gt_depths: Iterable[np.ndarray], pred_depths: Iterable[
         ratios.append(ratio)
     if not rows:
         raise ValueError("no images to evaluate")
-    mean = np.mean(np.asarray(rows), axis=0)
+    return summarise_image_errors(rows, ratios)
+
+
+def summarise_image_errors(rows, ratios) -> dict:
+    """The Eigen protocol's summary of per-image errors: rows (N, 7) in DEPTH_METRICS order and the N
+    per-image scale ratios -> {abs_rel, ..., a3, images, ratio_median, ratio_std} (plain means over images)."""
+    mean = np.mean(np.asarray(rows, dtype=np.float64), axis=0)
     out = {m: float(v) for m, v in zip(DEPTH_METRICS, mean)}
     out.update(images=len(rows), ratio_median=float(np.median(ratios)), ratio_std=float(np.std(ratios)))
     return out

@@ -29,7 +29,7 @@ from roadsfm.geometry import plane_homography, resize_intrinsics
 
 from . import report
 from .baselines import OrbVisualOdometry, estimate_road_homography
-from .depth import DEPTH_METRICS, eigen_image_errors
+from .depth import DEPTH_METRICS, eigen_image_errors, summarise_image_errors
 from .ground import ground_normal_errors, plane_from_depth
 from .homography import dense_homography_error
 from roadsfm.atomic import atomic_write_text
@@ -72,6 +72,11 @@ def _homography_to_native(H: np.ndarray, native: tuple[int, int], work: tuple[in
 
 
 # ---------------------------------------------------------------------------- sequence pass
+def _depth_store() -> dict[str, tuple[list, list]]:
+    """Per scale mode: the per-image error rows (DEPTH_METRICS order) and scale ratios."""
+    return {"median": ([], []), "height": ([], [])}
+
+
 @dataclass
 class SequencePrediction:
     """What a model predicts over frames 1..N-1 of a sequence (frame 0 has no predecessor)."""
@@ -81,8 +86,7 @@ class SequencePrediction:
     normals: np.ndarray | None  # (N-1, 3)
     heights: np.ndarray | None  # (N-1,)
     homographies: dict[int, np.ndarray] = field(default_factory=dict)  # frame t -> H_{t->t-1}, native pixels
-    depth_rows: dict[str, list] = field(default_factory=lambda: {"median": [], "height": []})
-    ratios: dict[str, list] = field(default_factory=lambda: {"median": [], "height": []})
+    depth: dict[str, tuple[list, list]] = field(default_factory=_depth_store)  # mode -> (error rows, ratios)
     depth_examples: list = field(default_factory=list)
 
 
@@ -122,7 +126,7 @@ def predict_sequence(model, layout, seq: str, frames: list[int], size, batch_siz
             if gt_depth_fn is not None:
                 gt = gt_depth_fn(seq, frame)
                 if gt is not None:
-                    _score_depth(pred, gt, out, k, model)
+                    _score_depth(pred.depth, gt, out, k, skip_empty=True)
                     if len(pred.depth_examples) < keep_examples and index % max(len(frames) // keep_examples, 1) == 0:
                         image = (batch["image"][k, 0].permute(1, 2, 0).numpy() * 255).astype(np.uint8)
                         pred.depth_examples.append((image, out["depth"][k, 0].float().numpy()))
@@ -134,26 +138,29 @@ def predict_sequence(model, layout, seq: str, frames: list[int], size, batch_siz
     return pred
 
 
-def _score_depth(pred: SequencePrediction, gt: np.ndarray, out: dict, k: int, model) -> None:
+def _score_depth(store: dict, gt: np.ndarray, out: dict, k: int, skip_empty: bool) -> None:
+    """Add image k's Eigen errors in both scale modes (median on the network's depth, height on the metric one).
+
+    skip_empty: leave out an image with no valid GT pixel in the crop instead of raising.
+    """
     modes = {"median": out["raw_depth"][k, 0]}
     if out["height"] is not None:
         modes["height"] = out["depth"][k, 0]
     for mode, depth in modes.items():
         try:
             errors, ratio = eigen_image_errors(gt, depth.float().numpy(), scale_mode=mode)
-        except ValueError:  # no valid GT pixel in the crop
-            continue
-        pred.depth_rows[mode].append([errors[m] for m in DEPTH_METRICS])
-        pred.ratios[mode].append(ratio)
+        except ValueError:
+            if skip_empty:
+                continue
+            raise
+        store[mode][0].append([errors[m] for m in DEPTH_METRICS])
+        store[mode][1].append(ratio)
 
 
-def _depth_summary(rows: list, ratios: list) -> dict | None:
-    if not rows:
-        return None
-    mean = np.mean(np.asarray(rows), axis=0)
-    out = {m: float(v) for m, v in zip(DEPTH_METRICS, mean)}
-    out.update(images=len(rows), ratio_median=float(np.median(ratios)), ratio_std=float(np.std(ratios)))
-    return out
+def _store_depth_summaries(metrics: dict, store: dict) -> None:
+    for mode, (rows, ratios) in store.items():
+        if rows:
+            metrics.setdefault("depth", {})[mode] = summarise_image_errors(rows, ratios)
 
 
 # ---------------------------------------------------------------------------- data access
@@ -292,13 +299,11 @@ def _evaluate_sequence(seq, model, ablation, data, cfg, metrics, figures, out_di
 
 
 def _merge_depth(metrics: dict, pred: SequencePrediction) -> None:
-    store = metrics.setdefault("_depth_rows", {"median": ([], []), "height": ([], [])})
-    for mode in ("median", "height"):
-        store[mode][0].extend(pred.depth_rows[mode])
-        store[mode][1].extend(pred.ratios[mode])
-        summary = _depth_summary(*store[mode])
-        if summary is not None:
-            metrics.setdefault("depth", {})[mode] = summary
+    store = metrics.setdefault("_depth_rows", _depth_store())
+    for mode, (rows, ratios) in pred.depth.items():
+        store[mode][0].extend(rows)
+        store[mode][1].extend(ratios)
+    _store_depth_summaries(metrics, store)
 
 
 def _evaluate_vo(seq, preds, data, frames, gt, K_native, metrics, figures, out_dir, progress):
@@ -486,7 +491,7 @@ def _evaluate_ground(seq, pred, data, gt_planes, K_native, metrics, figures, out
 
 def _evaluate_raw(model, data, cfg, metrics, figures, out_dir, wanted, precision, progress):
     dataset = data.dm.dataset("test")
-    rows = {"median": ([], []), "height": ([], [])}
+    rows = _depth_store()
     gts, preds = [], []
     examples = []
     loader = DataLoader(dataset, batch_size=int(cfg.batch_size), shuffle=False, num_workers=0)
@@ -498,13 +503,7 @@ def _evaluate_raw(model, data, cfg, metrics, figures, out_dir, wanted, precision
             e = dataset.entries[int(batch["index"][k])]
             gt = eigen_gt_depth(data.layout.calib(e.folder, e.side), read_velodyne(data.layout.velodyne_path(e.folder, e.frame)),
                                 read_image(data.layout.image_path(e.folder, e.frame, e.side)).shape[:2])
-            modes = {"median": out["raw_depth"][k, 0]}
-            if out["height"] is not None:
-                modes["height"] = out["depth"][k, 0]
-            for mode, depth in modes.items():
-                errors, ratio = eigen_image_errors(gt, depth.float().numpy(), scale_mode=mode)
-                rows[mode][0].append([errors[m] for m in DEPTH_METRICS])
-                rows[mode][1].append(ratio)
+            _score_depth(rows, gt, out, k, skip_empty=False)
             if out["normal"] is not None and "ground" in wanted:
                 mask_path = data.mask_rule.mask_path(data.layout.image_path(e.folder, e.frame, e.side), data.layout.root)
                 if mask_path.is_file():
@@ -513,10 +512,7 @@ def _evaluate_raw(model, data, cfg, metrics, figures, out_dir, wanted, precision
                     preds.append(out["normal"][k].double().numpy())
             if len(examples) < 3:
                 examples.append(((batch["image"][k, 0].permute(1, 2, 0).numpy() * 255).astype(np.uint8), out["depth"][k, 0].float().numpy()))
-    for mode in rows:
-        summary = _depth_summary(*rows[mode])
-        if summary is not None:
-            metrics.setdefault("depth", {})[mode] = summary
+    _store_depth_summaries(metrics, rows)
     if preds:
         metrics["ground"] = ground_normal_errors(np.stack(preds), np.stack(gts))
         metrics["ground"]["gt"] = "RANSAC plane fit to velodyne road points (inlier ratio >= 0.6)"

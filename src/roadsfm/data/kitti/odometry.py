@@ -17,16 +17,21 @@ from .calib import OdometryCalib, camera_offset_from_projection, read_odometry_c
 ODOMETRY_CAMERAS = {"color": {"l": 2, "r": 3}, "gray": {"l": 0, "r": 1}}
 
 
-def read_poses(path: str | os.PathLike) -> np.ndarray:
-    """KITTI pose file -> (N, 4, 4) float64 camera-to-world of frame 0 (`0_T_i`), 12 numbers a line."""
-    path = require_file(path, "pose file")
+def _read_table(path: str | os.PathLike, what: str, columns: int, layout: str = "") -> np.ndarray:
+    """A whitespace table of `columns` numbers a line, float64 (N, columns); errors name the file."""
+    path = require_file(path, what)
     try:
         rows = np.loadtxt(path, dtype=np.float64, ndmin=2)
     except ValueError as exc:
-        raise DatasetError(f"pose file {path} is malformed: {exc}") from exc
-    if rows.shape[1] != 12:
-        raise DatasetError(f"pose file {path}: expected 12 numbers a line, got {rows.shape[1]}")
-    return kitti_rows_to_matrices(rows)
+        raise DatasetError(f"{what} {path} is malformed: {exc}") from exc
+    if rows.shape[1] != columns:
+        raise DatasetError(f"{what} {path}: expected {columns} numbers a line{layout}, got {rows.shape[1]}")
+    return rows
+
+
+def read_poses(path: str | os.PathLike) -> np.ndarray:
+    """KITTI pose file -> (N, 4, 4) float64 camera-to-world of frame 0 (`0_T_i`), 12 numbers a line."""
+    return kitti_rows_to_matrices(_read_table(path, "pose file", 12))
 
 
 def read_times(path: str | os.PathLike) -> np.ndarray:
@@ -37,14 +42,7 @@ def read_times(path: str | os.PathLike) -> np.ndarray:
 
 def read_planes(path: str | os.PathLike) -> np.ndarray:
     """planes_2.txt -> (N, 4) float64: nx ny nz h a line (N^T P + h = 0, N up, h > 0)."""
-    path = require_file(path, "plane file")
-    try:
-        planes = np.loadtxt(path, dtype=np.float64, ndmin=2)
-    except ValueError as exc:
-        raise DatasetError(f"plane file {path} is malformed: {exc}") from exc
-    if planes.shape[1] != 4:
-        raise DatasetError(f"plane file {path}: expected 4 numbers a line (nx ny nz h), got {planes.shape[1]}")
-    return planes
+    return _read_table(path, "plane file", 4, " (nx ny nz h)")
 
 
 def translation(t: np.ndarray) -> np.ndarray:
