@@ -281,3 +281,16 @@ def test_pose_net_output_scale_multiplies_the_decoder_outputs(images):
         aa_s, tr_s = small(*images)
         aa_l, tr_l = large(*images)
     assert torch.allclose(tr_l, 25 * tr_s, rtol=1e-4, atol=1e-7) and torch.allclose(aa_l, 25 * aa_s, rtol=1e-4, atol=1e-7)
+
+
+def test_pose_net_translation_scale_multiplies_only_the_translation(images):
+    torch.manual_seed(0)
+    plain = PoseNet(output_scale=0.01).eval()
+    metric = PoseNet(output_scale=0.01, translation_scale=5.0).eval()
+    metric.load_state_dict(plain.state_dict())
+    with torch.no_grad():
+        aa_p, tr_p = plain(*images)
+        aa_m, tr_m = metric(*images)
+    assert torch.allclose(aa_m, aa_p) and torch.allclose(tr_m, 500 * tr_p, rtol=1e-4, atol=1e-7)
+    with pytest.raises(ValueError, match="translation_scale"):
+        PoseNet(translation_scale=0.0)

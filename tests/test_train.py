@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from train_helpers import REPO, compose_config, tiny_overrides
+from train_helpers import REPO, WeightChanges, compose_config, tiny_overrides
 
 from roadsfm.bench import make_batch
 from roadsfm.checkpoint import AtomicCheckpointIO
@@ -49,13 +49,39 @@ def test_resume_restores_step_epoch_and_optimizer(tiny_world, tmp_path):
     assert adam_steps == {4.0}  # 2 if the optimizer had restarted
 
 
+@pytest.mark.parametrize("warmup, ground_changes", [(100, False), (0, True)])
+def test_ground_warmup_holds_the_ground_cnn_while_pose_and_depth_train(tiny_world, tmp_path, warmup, ground_changes):
+    overrides = tiny_overrides(tiny_world) + [
+        "+trainer.max_steps=2", f"model.ground_warmup_steps={warmup}",
+        "+callbacks.weight_changes._target_=train_helpers.WeightChanges",
+    ]
+    train(compose_config("train", overrides, tmp_path))
+    changed = WeightChanges.last
+    assert changed["depth_net"] and changed["pose_net"]
+    assert changed["ground_net"] is ground_changes
+
+
+def test_last_checkpoint_holds_the_latest_weights_even_without_a_new_best(tiny_world, tmp_path):
+    # monitoring `epoch` in min mode: the first epoch stays the best, so only last.ckpt follows training
+    overrides = tiny_overrides(tiny_world) + [
+        "trainer.max_epochs=2", "callbacks.model_checkpoint.monitor=epoch", "callbacks.model_checkpoint.mode=min",
+    ]
+    train(compose_config("train", overrides, tmp_path))
+    checkpoints = tmp_path / "checkpoints"
+    last = torch.load(checkpoints / "last.ckpt", weights_only=False)
+    assert (last["global_step"], last["epoch"]) == (4, 1)
+    best = [p for p in checkpoints.glob("*.ckpt") if p.name != "last.ckpt"]
+    assert len(best) == 1 and torch.load(best[0], weights_only=False)["global_step"] == 2
+
+
 def test_ddp_spawn_two_cpu_processes(tiny_world, tmp_path):
     overrides = tiny_overrides(tiny_world) + [
         "trainer=ddp",
         "trainer.accelerator=cpu",
         "trainer.devices=2",
         "trainer.strategy=ddp_spawn",
-        "+trainer.max_steps=1",
+        "+trainer.max_steps=2",  # DDP reports unused parameters at the second step
+        "model.ground_warmup_steps=5",  # a held Ground-CNN must still take part in DDP's gradient reduction
     ]
     cfg = compose_config("train", overrides, tmp_path)
     metrics = train(cfg)
@@ -153,6 +179,21 @@ def test_paper_kitti_experiment_has_the_papers_settings(tmp_path):
     assert (cfg.loss.mu, cfg.loss["lambda"], cfg.loss.xi, cfg.loss.alpha) == (1.0, 0.001, 0.1, 0.85)
     assert cfg.optim.optimizer.lr == 1e-4 and cfg.data.batch_size == 8 and cfg.trainer.max_epochs == 20
     assert (cfg.data.width, cfg.data.height) == (640, 192)
+    # Monodepth2's initialisation and the Ground-CNN trained from the first step
+    model = cfg.model
+    assert model.ground_warmup_steps == 0 and model.depth_net.init_depth is None
+    assert model.pose_net.output_scale == 0.01 and model.pose_net.translation_scale is None
+
+
+def test_quickstart_experiment_builds_the_metric_start(tmp_path):
+    cfg = compose_config("train", ["experiment=quickstart"], tmp_path)
+    model = build_model(cfg)
+    assert model.ground_warmup_steps == 300 and model.loss_settings.xi == 0.1 and cfg.optim.optimizer.lr == 1e-4
+    assert model.pose_net.decoder.scale.tolist() == pytest.approx([0.1] * 3 + [5.0] * 3)
+    assert model.ground_net.residual_scale.tolist() == pytest.approx([0.005, 0.005, 0.5])
+    with torch.no_grad():
+        depth = model.depth_net.disp_to_depth(model.depth_net(torch.rand(1, 3, 96, 320))[0])
+    assert 5.0 < float(depth.median()) < 20.0
 
 
 def test_slurm_launcher_config_composes(tmp_path):

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import torch
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 from hydra.core.hydra_config import HydraConfig
+from lightning.pytorch import Callback
 from omegaconf import DictConfig, open_dict
 
 from roadsfm.config import CONFIG_DIR, register_resolvers
@@ -47,3 +49,26 @@ def compose_config(name: str, overrides: list[str], output_dir: Path) -> DictCon
     with open_dict(cfg):
         del cfg["hydra"]  # as @hydra.main hands it to the task: the hydra node lives in HydraConfig
     return cfg
+
+
+class WeightChanges(Callback):
+    """Records, per network of the RoadSfMModule, whether training changed any of its weights.
+
+    Add as `+callbacks.weight_changes._target_=train_helpers.WeightChanges`; read `WeightChanges.last`.
+    """
+
+    last: dict[str, bool] = {}
+
+    def on_fit_start(self, trainer, pl_module) -> None:
+        self._before = {k: v.detach().clone() for k, v in pl_module.state_dict().items()}
+
+    def on_fit_end(self, trainer, pl_module) -> None:
+        after = pl_module.state_dict()
+        WeightChanges.last = {
+            net: any(
+                not torch.equal(before, after[k])
+                for k, before in self._before.items()
+                if k.startswith(net) and before.is_floating_point() and "running" not in k
+            )
+            for net in ("depth_net", "pose_net", "ground_net")
+        }

@@ -1,7 +1,17 @@
 # @package _global_
 # The CPU quickstart (README's main command): the default synthetic world (generated on first use),
-# trained at 320x96 with the networks in bf16 for at most 16 minutes on 2 cores; from scratch (no
-# ImageNet weights on an offline machine), otherwise the paper's settings. Evaluate it with
+# trained at 320x96 with the networks in bf16 for at most 16 minutes (about 650 steps) on 2 cores,
+# from scratch (no ImageNet weights on an offline machine). The losses, weights and optimizer are
+# the paper's; what differs is how the networks start, so that a metric model gets somewhere in
+# a few hundred Adam steps (BENCHMARKS.md has the figures and the probes behind each choice):
+#   - depth starts at 10 m instead of Monodepth2's scale-free 0.2 m;
+#   - the Pose-CNN's outputs are scaled by 0.1 (rotation) and 5 (translation, metres) instead of
+#     0.01: at 0.01 a translation of a metre a frame is ~100k Adam steps away;
+#   - the Ground-CNN is held at the calibrated prior for the first 300 steps, while the homography
+#     loss pulls the translation to metric scale, and its residual units favour the height
+#     (0.5 m a unit) over the angles (0.005 rad a unit), so that a scale mismatch between depth
+#     and translation is taken up by h_t (as the scale step intends) rather than by tilting the plane.
+# Evaluate it with
 #   python evaluate.py ckpt_path=logs/train_quickstart/runs/<run>/checkpoints/last.ckpt data.height=96 data.width=320
 defaults:
   - override /data: synthetic
@@ -16,6 +26,15 @@ data:
   persistent_workers: true
 model:
   compile_photometric: true
+  ground_warmup_steps: 300
+  depth_net:
+    init_depth: 10.0
+  pose_net:
+    output_scale: 0.1
+    translation_scale: 5.0
+  ground_net:
+    angle_scale: 0.005
+    height_scale: 0.5
 trainer:
   precision: bf16-mixed
   max_epochs: 5

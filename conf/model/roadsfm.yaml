@@ -12,6 +12,7 @@ pose_net:
   num_layers: 18
   pretrained: ${model.depth_net.pretrained}
   output_scale: 0.01   # Monodepth2's scaling of the pose decoder's outputs
+  translation_scale: null   # a separate factor for the translation outputs; null: output_scale
 ground_net:
   _target_: roadsfm.models.GroundNet
   num_layers: 18
@@ -25,4 +26,5 @@ camera_height: ${camera_height}
 nonfinite: raise   # raise | skip
 log_images_every_n_epochs: 1
 channels_last: true          # NHWC convolutions (oneDNN on CPU, tensor cores on GPU)
+ground_warmup_steps: 0       # optimizer steps with the Ground-CNN held at its initial output (the prior)
 compile_photometric: false   # torch.compile the SSIM + L1 error: faster steps after a ~30 s compile

@@ -88,6 +88,10 @@ class RoadSfMModule(L.LightningModule):
             tensor cores on GPUs).
         compile_photometric: torch.compile the per-pixel photometric error (SSIM + L1), the largest
             elementwise cost of a step; a one-off compile of about half a minute.
+        ground_warmup_steps: for this many optimizer steps the Ground-CNN runs without gradient, so
+            the plane stays at its initial output (the calibrated prior) while the homography loss
+            pulls the Pose-CNN's translation to metric scale; then it trains with the rest. 0: from
+            the first step (the paper).
     """
 
     def __init__(
@@ -104,6 +108,7 @@ class RoadSfMModule(L.LightningModule):
         log_images_every_n_epochs: int = 1,
         channels_last: bool = True,
         compile_photometric: bool = False,
+        ground_warmup_steps: int = 0,
     ) -> None:
         super().__init__()
         self.loss_settings = LossSettings.from_mapping(loss)
@@ -112,6 +117,8 @@ class RoadSfMModule(L.LightningModule):
             raise ValueError(f"frame_ids must start with the target 0 and list distinct source offsets, got {frame_ids}")
         if nonfinite not in NONFINITE_POLICIES:
             raise ValueError(f"nonfinite must be one of {NONFINITE_POLICIES}, got {nonfinite!r}")
+        if not (isinstance(ground_warmup_steps, int) and ground_warmup_steps >= 0):
+            raise ValueError(f"ground_warmup_steps must be an integer >= 0, got {ground_warmup_steps!r}")
         if not camera_height > 0:
             raise ValueError(f"camera_height must be > 0 metres, got {camera_height!r}")
         if ground_net is None and (self.loss_settings.xi > 0 or self.loss_settings.scale_mode != "none"):
@@ -130,6 +137,7 @@ class RoadSfMModule(L.LightningModule):
         self.nonfinite = nonfinite
         self.log_images_every_n_epochs = int(log_images_every_n_epochs)
         self.channels_last = bool(channels_last)
+        self.ground_warmup_steps = int(ground_warmup_steps)
         if self.channels_last:
             self.to(memory_format=torch.channels_last)
         self.photometric_fn = torch.compile(photometric_error, dynamic=False) if compile_photometric else photometric_error
@@ -167,7 +175,7 @@ class RoadSfMModule(L.LightningModule):
         before = [fid < 0 for fid in self.frame_ids[1:]]
         out: dict = {"disp": disps, "s_T_t": self.pose_net.transforms(target, images[:, 1:], before).float()}
         if self.ground_net is not None:
-            ground = self.ground_net(target)
+            ground = self._ground(target)
             out["normal"], out["height"] = ground["normal"].float(), ground["height"].float()
         else:
             out["normal"] = out["height"] = None
@@ -175,6 +183,20 @@ class RoadSfMModule(L.LightningModule):
         out["raw_depth"] = [self._full_res_depth(d, size) for d in disps]
         out["depth"] = [self._scaled(d, out["height"]) for d in out["raw_depth"]]
         return out
+
+    def _ground(self, target: torch.Tensor) -> dict[str, torch.Tensor]:
+        if not self.holding_ground:
+            return self.ground_net(target)
+        if self._trainer is None or self.trainer.world_size == 1:
+            with torch.no_grad():  # no backward through the held network: a cheaper step
+                return self.ground_net(target)
+        # Under DDP every parameter must take part in the backward: a zero gradient holds it (plain Adam).
+        return {k: v.detach() + 0.0 * v for k, v in self.ground_net(target).items()}
+
+    @property
+    def holding_ground(self) -> bool:
+        """True while training is in the Ground-CNN's warm-up (`ground_warmup_steps`)."""
+        return self.training and self.global_step < self.ground_warmup_steps
 
     def _layout(self, image: torch.Tensor) -> torch.Tensor:
         return image.contiguous(memory_format=torch.channels_last) if self.channels_last else image

@@ -16,11 +16,18 @@ POSE_DECODER_CHANNELS = 256  # Monodepth2's PoseDecoder width
 
 
 class PoseDecoder(nn.Module):
-    """1x1 squeeze, two 3x3 convs with ReLU, a 1x1 conv to 6 values, mean over space, times 0.01."""
+    """1x1 squeeze, two 3x3 convs with ReLU, a 1x1 conv to 6 values, mean over space, times a scale.
 
-    def __init__(self, in_channels: int, output_scale: float = POSE_OUTPUT_SCALE):
+    The scale is output_scale (Monodepth2: 0.01) for the three axis-angle outputs and
+    translation_scale (default: the same) for the three translation outputs.
+    """
+
+    def __init__(self, in_channels: int, output_scale: float = POSE_OUTPUT_SCALE, translation_scale: float | None = None):
         super().__init__()
         self.output_scale = float(output_scale)
+        self.translation_scale = self.output_scale if translation_scale is None else float(translation_scale)
+        scale = torch.tensor([self.output_scale] * 3 + [self.translation_scale] * 3)
+        self.register_buffer("scale", scale, persistent=False)
         c = POSE_DECODER_CHANNELS
         self.net = nn.Sequential(
             nn.Conv2d(in_channels, c, kernel_size=1),
@@ -35,7 +42,7 @@ class PoseDecoder(nn.Module):
     def forward(self, feature: torch.Tensor) -> torch.Tensor:
         """(B, C, h, w) deepest encoder feature -> (B, 6) float32: axis-angle (rad) then translation."""
         # float32 before the mean: the pose feeds warping grids, which bf16 would put off by pixels.
-        return self.output_scale * self.net(feature).float().mean(dim=(2, 3))
+        return self.net(feature).float().mean(dim=(2, 3)) * self.scale
 
 
 class PoseNet(nn.Module):
@@ -49,15 +56,24 @@ class PoseNet(nn.Module):
     """
 
     def __init__(self, num_layers: int = 18, pretrained: bool = False, weights_path: str | None = None,
-                 output_scale: float = POSE_OUTPUT_SCALE):
-        """output_scale: factor on the decoder's raw outputs (Monodepth2's 0.01, METHOD.md). A metric
-        model trained from scratch for a few hundred steps (the CPU quickstart) needs a larger one:
-        with 0.01 a translation of metres is thousands of Adam steps away."""
+                 output_scale: float = POSE_OUTPUT_SCALE, translation_scale: float | None = None):
+        """output_scale: factor on the decoder's raw outputs (Monodepth2's 0.01, METHOD.md).
+        translation_scale: a separate factor for the translation outputs (None: output_scale).
+
+        Adam moves each weight by about lr a step, so the fastest an output can change is about
+        scale x lr x (the summed size of the decoder's last features, about 10 at initialisation).
+        With 0.01 and lr 1e-4 that is 1e-5 a step: Monodepth2 lets depth and translation settle
+        at a small common scale over ~100k steps, but a metric model (the homography ties t to
+        the camera height in metres) trained for a few hundred steps needs translations of about
+        a metre and rotations of about 0.01 rad within ~100 steps: the CPU quickstart uses 5 and
+        0.1 (BENCHMARKS.md)."""
         super().__init__()
         if not output_scale > 0:
             raise ValueError(f"output_scale must be > 0, got {output_scale}")
         self.encoder = ResnetEncoder(num_layers, pretrained, num_input_images=2, weights_path=weights_path)
-        self.decoder = PoseDecoder(self.encoder.num_ch_enc[-1], output_scale)
+        if translation_scale is not None and not translation_scale > 0:
+            raise ValueError(f"translation_scale must be > 0 or None, got {translation_scale}")
+        self.decoder = PoseDecoder(self.encoder.num_ch_enc[-1], output_scale, translation_scale)
 
     def forward(self, image_a: torch.Tensor, image_b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         for name, x in (("image_a", image_a), ("image_b", image_b)):
