@@ -24,9 +24,8 @@ class PoseDecoder(nn.Module):
 
     def __init__(self, in_channels: int, output_scale: float = POSE_OUTPUT_SCALE, translation_scale: float | None = None):
         super().__init__()
-        self.output_scale = float(output_scale)
-        self.translation_scale = self.output_scale if translation_scale is None else float(translation_scale)
-        scale = torch.tensor([self.output_scale] * 3 + [self.translation_scale] * 3)
+        translation_scale = output_scale if translation_scale is None else translation_scale
+        scale = torch.tensor([float(output_scale)] * 3 + [float(translation_scale)] * 3)
         self.register_buffer("scale", scale, persistent=False)
         c = POSE_DECODER_CHANNELS
         self.net = nn.Sequential(
@@ -70,9 +69,9 @@ class PoseNet(nn.Module):
         super().__init__()
         if not output_scale > 0:
             raise ValueError(f"output_scale must be > 0, got {output_scale}")
-        self.encoder = ResnetEncoder(num_layers, pretrained, num_input_images=2, weights_path=weights_path)
         if translation_scale is not None and not translation_scale > 0:
             raise ValueError(f"translation_scale must be > 0 or None, got {translation_scale}")
+        self.encoder = ResnetEncoder(num_layers, pretrained, num_input_images=2, weights_path=weights_path)
         self.decoder = PoseDecoder(self.encoder.num_ch_enc[-1], output_scale, translation_scale)
 
     def forward(self, image_a: torch.Tensor, image_b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
