@@ -65,6 +65,7 @@ def test_last_checkpoint_holds_the_latest_weights_even_without_a_new_best(tiny_w
     # monitoring `epoch` in min mode: the first epoch stays the best, so only last.ckpt follows training
     overrides = tiny_overrides(tiny_world) + [
         "trainer.max_epochs=2", "callbacks.model_checkpoint.monitor=epoch", "callbacks.model_checkpoint.mode=min",
+        "callbacks.model_checkpoint.save_top_k=1",
     ]
     train(compose_config("train", overrides, tmp_path))
     checkpoints = tmp_path / "checkpoints"

@@ -31,6 +31,7 @@ def tiny_overrides(world: Path) -> list[str]:
         "trainer.num_sanity_val_steps=0",
         "trainer.log_every_n_steps=1",
         "~callbacks.progress_bar",
+        "callbacks.model_checkpoint.save_top_k=0",  # last.ckpt only: a full checkpoint is ~0.45 GB
     ]
 
 
