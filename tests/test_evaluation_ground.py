@@ -11,6 +11,7 @@ from roadsfm.evaluation.ground import (
     fit_plane_ransac,
     ground_normal_errors,
     normal_angle_deg,
+    normal_tilts_deg,
     plane_from_calibration,
     plane_from_depth,
 )
@@ -33,7 +34,33 @@ def test_angle_between_normals_in_degrees():
 def test_errors_skip_frames_without_gt():
     gt = np.array([[0.0, -1.0, 0.0], [np.nan] * 3, [0.0, -1.0, 0.0]])
     pred = np.stack([tilted(1.0), tilted(5.0), tilted(3.0)])
-    assert ground_normal_errors(pred, gt) == pytest.approx({"mean_deg": 2.0, "median_deg": 2.0, "frames": 2})
+    errors = ground_normal_errors(pred, gt)
+    assert (errors["mean_deg"], errors["median_deg"], errors["frames"]) == pytest.approx((2.0, 2.0, 2))
+    assert errors["pitch"]["bias_deg"] == pytest.approx(2.0)  # frames 0 and 2: pitch 1 and 3 over a level GT
+
+
+def rolled(deg: float) -> np.ndarray:
+    a = np.radians(deg)
+    return np.array([np.sin(a), -np.cos(a), 0.0])
+
+
+def test_tilts_of_normals_tilted_forward_and_sideways():
+    pitch, roll = normal_tilts_deg(np.stack([tilted(2.0), rolled(-1.5), [0.0, -1.0, 0.0]]))
+    assert pitch == pytest.approx([2.0, 0.0, 0.0], abs=1e-9) and roll == pytest.approx([0.0, -1.5, 0.0], abs=1e-9)
+
+
+def test_errors_tell_a_constant_offset_from_per_frame_tracking():
+    rng = np.random.default_rng(0)
+    gt_pitch = rng.normal(0.0, 0.6, 200)
+    gt = np.stack([tilted(p) for p in gt_pitch])
+    offset = ground_normal_errors(np.stack([tilted(p + 0.5) for p in gt_pitch]), gt)  # follows every frame, 0.5 deg off
+    assert offset["pitch"]["bias_deg"] == pytest.approx(0.5) and offset["pitch"]["corr"] == pytest.approx(1.0)
+    assert offset["pitch"]["pred_std_deg"] == pytest.approx(offset["pitch"]["gt_std_deg"])
+    assert offset["mean_deg"] == pytest.approx(0.5)
+    prior = ground_normal_errors(np.tile([0.0, -1.0, 0.0], (200, 1)), gt)  # the prior: no spread, no correlation
+    assert prior["pitch"]["corr"] is None and prior["pitch"]["pred_std_deg"] == 0.0
+    assert prior["pitch"]["rmse_deg"] == pytest.approx(np.sqrt((gt_pitch ** 2).mean()))
+    assert prior["roll"]["rmse_deg"] == pytest.approx(0.0, abs=1e-9)
 
 
 def _plane_scene(outlier_fraction: float, seed: int = 0):

@@ -58,6 +58,13 @@ def test_homography_table_says_sift_stands_in_for_surf():
     assert "SIFT stands in" in text or "stands in for the paper's SURF" in text
 
 
+def test_ground_table_splits_the_error_into_pitch_and_roll():
+    tilt = {"bias_deg": 0.56, "rmse_deg": 0.77, "pred_std_deg": 0.15, "gt_std_deg": 0.61, "corr": 0.64}
+    text = report.format_tables({"ground": {"mean_deg": 0.68, "median_deg": 0.63, "frames": 999,
+                                            "pitch": tilt, "roll": dict(tilt, corr=None)}})
+    assert "| pitch | 0.56 | 0.77 | 0.15 / 0.61 | 0.64 |" in text and "| roll | 0.56 | 0.77 | 0.15 / 0.61 | – |" in text
+
+
 def test_tables_leave_out_missing_evaluations():
     text = report.format_tables({"ground": {"mean_deg": 1.0, "median_deg": 1.0, "frames": 3}})
     assert "Ground normal" in text and "Table 1" not in text and "Table 2" not in text

@@ -1,7 +1,8 @@
 """Validation metrics computed during training where the dataset has ground truth.
 
-Depth errors (median and height scaling), ego-motion error, ground-normal error and
-the dense road-homography error, accumulated per image and reduced across processes.
+Depth errors (median and height scaling), ego-motion error, ground-normal error (and the mean
+signed pitch / roll offset, which shows a plane drifting away from the truth) and the dense
+road-homography error, accumulated per image and reduced across processes.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import torch.nn.functional as F
 from torchmetrics import Metric
 
 from roadsfm.evaluation.depth import MAX_DEPTH_M, MIN_DEPTH_M, compute_depth_errors
+from roadsfm.evaluation.ground import normal_tilts_deg
 from roadsfm.evaluation.homography import dense_homography_error
 from roadsfm.geometry import plane_homography, rotation_angle
 
@@ -30,7 +32,7 @@ class TrainingValidationMetrics(Metric):
             for key in DEPTH_KEYS:
                 self.add_state(f"depth_{mode}_{key}", torch.zeros((), dtype=torch.float64), dist_reduce_fx="sum")
             self.add_state(f"depth_{mode}_count", torch.zeros((), dtype=torch.float64), dist_reduce_fx="sum")
-        for name in ("pose_t", "pose_r", "normal", "homography"):
+        for name in ("pose_t", "pose_r", "normal", "pitch_bias", "roll_bias", "homography"):
             self.add_state(f"{name}_sum", torch.zeros((), dtype=torch.float64), dist_reduce_fx="sum")
             self.add_state(f"{name}_count", torch.zeros((), dtype=torch.float64), dist_reduce_fx="sum")
 
@@ -81,6 +83,9 @@ class TrainingValidationMetrics(Metric):
             pred_n = F.normalize(out["normal"][sel].double(), dim=-1)
             cos = (gt_n * pred_n).sum(-1).clamp(-1.0, 1.0)
             self._add("normal", torch.rad2deg(torch.arccos(cos)))
+            (pred_pitch, pred_roll), (gt_pitch, gt_roll) = normal_tilts_deg(pred_n.cpu().numpy()), normal_tilts_deg(gt_n.cpu().numpy())
+            self._add("pitch_bias", torch.from_numpy(pred_pitch - gt_pitch))
+            self._add("roll_bias", torch.from_numpy(pred_roll - gt_roll))
             if has("has_pose_gt"):
                 both = sel & batch["has_pose_gt"].flatten().bool()
                 K = batch["K"][both].double()
@@ -101,7 +106,8 @@ class TrainingValidationMetrics(Metric):
             if count > 0:
                 for key in DEPTH_KEYS:
                     result[f"depth/{mode}/{key}"] = (getattr(self, f"depth_{mode}_{key}") / count).float()
-        names = {"pose_t": "pose/t_err_m", "pose_r": "pose/r_err_deg", "normal": "ground/normal_err_deg", "homography": "homography/grid_err_px"}
+        names = {"pose_t": "pose/t_err_m", "pose_r": "pose/r_err_deg", "normal": "ground/normal_err_deg",
+                 "pitch_bias": "ground/pitch_bias_deg", "roll_bias": "ground/roll_bias_deg", "homography": "homography/grid_err_px"}
         for state, key in names.items():
             count = getattr(self, f"{state}_count")
             if count > 0:

@@ -39,9 +39,31 @@ def normal_angle_deg(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
     return np.degrees(np.arccos(np.clip(np.sum(pred * gt, axis=1), -1.0, 1.0)))
 
 
+def normal_tilts_deg(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pitch and roll (N,) in degrees of up-pointing normals (N, 3): pitch = atan2(N_z, -N_y), the tilt
+    towards the optical axis; roll = atan2(N_x, -N_y), the tilt towards the camera's right. A level camera
+    over flat ground, N = (0, -1, 0), has both at 0."""
+    normals = np.asarray(normals, dtype=np.float64)
+    if normals.ndim != 2 or normals.shape[1] != 3:
+        raise ValueError(f"normals must be (N, 3), got {normals.shape}")
+    return (np.degrees(np.arctan2(normals[:, 2], -normals[:, 1])),
+            np.degrees(np.arctan2(normals[:, 0], -normals[:, 1])))
+
+
+def _tilt_errors(pred: np.ndarray, gt: np.ndarray) -> dict:
+    """How one tilt angle (N,) degrees follows the truth: bias (mean of pred - gt), rmse, the spread of
+    each, and their correlation (None where either is constant)."""
+    pred_std, gt_std = float(pred.std()), float(gt.std())
+    corr = float(np.corrcoef(pred, gt)[0, 1]) if len(pred) > 1 and pred_std > 0 and gt_std > 0 else None
+    return {"bias_deg": float((pred - gt).mean()), "rmse_deg": float(np.sqrt(((pred - gt) ** 2).mean())),
+            "pred_std_deg": pred_std, "gt_std_deg": gt_std, "corr": corr}
+
+
 def ground_normal_errors(pred_normals: np.ndarray, gt_normals: np.ndarray, valid: np.ndarray | None = None) -> dict:
-    """{mean_deg, median_deg, frames} over frames (N, 3) where `valid` (N,) bool (default: all, and any frame
-    whose GT normal holds NaN is left out)."""
+    """{mean_deg, median_deg, frames, pitch, roll} over frames (N, 3) where `valid` (N,) bool (default: all, and
+    any frame whose GT normal holds NaN is left out). pitch and roll (normal_tilts_deg) split the error into
+    its two tilts: {bias_deg, rmse_deg, pred_std_deg, gt_std_deg, corr} each, which tells a constant offset
+    from the prior (bias) from per-frame tracking (corr, spread)."""
     pred_normals, gt_normals = np.asarray(pred_normals, dtype=np.float64), np.asarray(gt_normals, dtype=np.float64)
     if pred_normals.shape != gt_normals.shape or pred_normals.ndim != 2 or pred_normals.shape[1] != 3:
         raise ValueError(f"pred_normals and gt_normals must both be (N, 3), got {pred_normals.shape}, {gt_normals.shape}")
@@ -49,9 +71,11 @@ def ground_normal_errors(pred_normals: np.ndarray, gt_normals: np.ndarray, valid
     if valid is not None:
         keep &= np.asarray(valid, dtype=bool)
     if not keep.any():
-        return {"mean_deg": None, "median_deg": None, "frames": 0}
+        return {"mean_deg": None, "median_deg": None, "frames": 0, "pitch": None, "roll": None}
     angles = normal_angle_deg(pred_normals[keep], gt_normals[keep])
-    return {"mean_deg": float(angles.mean()), "median_deg": float(np.median(angles)), "frames": int(keep.sum())}
+    (pred_pitch, pred_roll), (gt_pitch, gt_roll) = normal_tilts_deg(pred_normals[keep]), normal_tilts_deg(gt_normals[keep])
+    return {"mean_deg": float(angles.mean()), "median_deg": float(np.median(angles)), "frames": int(keep.sum()),
+            "pitch": _tilt_errors(pred_pitch, gt_pitch), "roll": _tilt_errors(pred_roll, gt_roll)}
 
 
 def _plane_through(points: np.ndarray) -> tuple[np.ndarray, float]:

@@ -104,9 +104,18 @@ def _homography_table(hom: dict) -> list[str]:
 
 
 def _ground_table(g: dict) -> list[str]:
-    return ["### Ground normal error (degrees)", "",
-            *_table(["method", "mean °", "median °", "frames"],
-                    [["ours", _fmt(g.get("mean_deg"), 2), _fmt(g.get("median_deg"), 2), _fmt(g.get("frames"))]])]
+    lines = ["### Ground normal error (degrees)", "",
+             *_table(["method", "mean °", "median °", "frames"],
+                     [["ours", _fmt(g.get("mean_deg"), 2), _fmt(g.get("median_deg"), 2), _fmt(g.get("frames"))]])]
+    tilts = [(name, g[name]) for name in ("pitch", "roll") if g.get(name)]
+    if tilts:
+        lines += ["", *_table(["tilt", "bias °", "rmse °", "spread ° (ours / GT)", "correlation"],
+                              [[name, _fmt(t.get("bias_deg"), 2), _fmt(t.get("rmse_deg"), 2),
+                                f"{_fmt(t.get('pred_std_deg'), 2)} / {_fmt(t.get('gt_std_deg'), 2)}", _fmt(t.get("corr"), 2)]
+                               for name, t in tilts]),
+                  "", "Pitch: atan2(N_z, -N_y), the normal's tilt towards the optical axis; roll: atan2(N_x, -N_y). "
+                  "Bias is the mean of ours - GT; spread the standard deviation over frames."]
+    return lines
 
 
 def format_tables(metrics: dict) -> str:
