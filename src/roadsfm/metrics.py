@@ -14,7 +14,7 @@ import torch.nn.functional as F
 from torchmetrics import Metric
 
 from roadsfm.evaluation.depth import MAX_DEPTH_M, MIN_DEPTH_M, compute_depth_errors
-from roadsfm.evaluation.ground import normal_tilts_deg
+from roadsfm.evaluation.ground import normal_angle_deg, normal_tilts_deg
 from roadsfm.evaluation.homography import dense_homography_error
 from roadsfm.geometry import plane_homography, rotation_angle
 
@@ -79,11 +79,10 @@ class TrainingValidationMetrics(Metric):
             self._add("pose_r", torch.rad2deg(rotation_angle(err[..., :3, :3])))
         if height is not None and has("has_plane_gt"):
             sel = batch["has_plane_gt"].flatten().bool()
-            gt_n = F.normalize(batch["plane_gt"][sel, :3].double(), dim=-1)
-            pred_n = F.normalize(out["normal"][sel].double(), dim=-1)
-            cos = (gt_n * pred_n).sum(-1).clamp(-1.0, 1.0)
-            self._add("normal", torch.rad2deg(torch.arccos(cos)))
-            (pred_pitch, pred_roll), (gt_pitch, gt_roll) = normal_tilts_deg(pred_n.cpu().numpy()), normal_tilts_deg(gt_n.cpu().numpy())
+            gt_n = batch["plane_gt"][sel, :3].double().cpu().numpy()
+            pred_n = out["normal"][sel].double().cpu().numpy()
+            self._add("normal", torch.from_numpy(normal_angle_deg(pred_n, gt_n)))
+            (pred_pitch, pred_roll), (gt_pitch, gt_roll) = normal_tilts_deg(pred_n), normal_tilts_deg(gt_n)
             self._add("pitch_bias", torch.from_numpy(pred_pitch - gt_pitch))
             self._add("roll_bias", torch.from_numpy(pred_roll - gt_roll))
             if has("has_pose_gt"):
