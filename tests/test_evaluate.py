@@ -40,6 +40,9 @@ def test_evaluate_writes_metrics_json_report_and_figures(tiny_world, trained_che
     assert saved["vo"][seq]["orb_vo"]["scale"]["ate"] >= 0
     # an untrained Ground-CNN sits at the calibrated prior: its error is the suspension's tilt
     assert 0 < saved["ground"]["mean_deg"] < 5 and saved["ground"]["frames"] > 0
+    prior = saved["ground"]["prior"]  # the calibrated normal training starts from, on the same frames
+    assert prior["frames"] == saved["ground"]["frames"] and 0 < prior["mean_deg"] < 5
+    assert saved["ground"]["mean_deg"] == pytest.approx(prior["mean_deg"], abs=0.05)  # two steps barely move it
     report = (tmp_path / "report.md").read_text()
     assert "Table 1" in report and "SIFT" in report
     assert (tmp_path / f"trajectory_{seq}.png").stat().st_size > 1000
@@ -113,3 +116,4 @@ def test_evaluate_logs_tables_and_figures_to_wandb_offline(tiny_world, trained_c
     evaluate(compose_config("eval", overrides, tmp_path))
     runs = list((tmp_path / "wandb").glob("offline-run-*"))
     assert len(runs) == 1 and any(runs[0].glob("*.wandb"))
+

@@ -57,10 +57,33 @@ def test_errors_tell_a_constant_offset_from_per_frame_tracking():
     assert offset["pitch"]["bias_deg"] == pytest.approx(0.5) and offset["pitch"]["corr"] == pytest.approx(1.0)
     assert offset["pitch"]["pred_std_deg"] == pytest.approx(offset["pitch"]["gt_std_deg"])
     assert offset["mean_deg"] == pytest.approx(0.5)
+    assert offset["pitch"]["error_std_deg"] == pytest.approx(0.0, abs=1e-9)  # all of its error is the offset
+    assert offset["offset_removed_mean_deg"] == pytest.approx(0.0, abs=1e-6)
     prior = ground_normal_errors(np.tile([0.0, -1.0, 0.0], (200, 1)), gt)  # the prior: no spread, no correlation
     assert prior["pitch"]["corr"] is None and prior["pitch"]["pred_std_deg"] == 0.0
     assert prior["pitch"]["rmse_deg"] == pytest.approx(np.sqrt((gt_pitch ** 2).mean()))
     assert prior["roll"]["rmse_deg"] == pytest.approx(0.0, abs=1e-9)
+    assert prior["pitch"]["error_std_deg"] == pytest.approx(prior["pitch"]["gt_std_deg"])  # the prior's error sd: GT's spread
+    p = prior["pitch"]
+    assert p["rmse_deg"] ** 2 == pytest.approx(p["bias_deg"] ** 2 + p["error_std_deg"] ** 2)
+
+
+def test_error_without_the_constant_offsets_keeps_only_per_frame_errors():
+    import torch
+
+    from roadsfm.geometry import tilt_normals
+
+    rng = np.random.default_rng(1)
+    gt_pitch = rng.normal(0.0, 0.6, 100)
+    gt = np.stack([tilted(p) for p in gt_pitch])
+    off = tilt_normals(tilt_normals(torch.from_numpy(gt), 0.5, "pitch"), -0.3, "roll")
+    errors = ground_normal_errors(off.numpy(), gt)
+    assert errors["pitch"]["bias_deg"] == pytest.approx(0.5, abs=1e-3) and errors["roll"]["bias_deg"] == pytest.approx(-0.3, abs=1e-3)
+    assert errors["mean_deg"] == pytest.approx(np.hypot(0.5, 0.3), abs=1e-3)
+    assert errors["offset_removed_mean_deg"] == pytest.approx(0.0, abs=1e-3)
+    noisy = tilt_normals(off, 0.2, "pitch")[:50]  # half the frames 0.2 deg further: only that is per-frame error
+    mixed = ground_normal_errors(np.concatenate([noisy.numpy(), off[50:].numpy()]), gt)
+    assert mixed["offset_removed_mean_deg"] == pytest.approx(0.1, abs=2e-3)
 
 
 def _plane_scene(outlier_fraction: float, seed: int = 0):

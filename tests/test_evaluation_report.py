@@ -59,10 +59,13 @@ def test_homography_table_says_sift_stands_in_for_surf():
 
 
 def test_ground_table_splits_the_error_into_pitch_and_roll():
-    tilt = {"bias_deg": 0.56, "rmse_deg": 0.77, "pred_std_deg": 0.15, "gt_std_deg": 0.61, "corr": 0.64}
-    text = report.format_tables({"ground": {"mean_deg": 0.68, "median_deg": 0.63, "frames": 999,
-                                            "pitch": tilt, "roll": dict(tilt, corr=None)}})
-    assert "| pitch | 0.56 | 0.77 | 0.15 / 0.61 | 0.64 |" in text and "| roll | 0.56 | 0.77 | 0.15 / 0.61 | – |" in text
+    tilt = {"bias_deg": 0.56, "rmse_deg": 0.77, "error_std_deg": 0.53, "pred_std_deg": 0.15, "gt_std_deg": 0.61, "corr": 0.64}
+    prior = {"mean_deg": 0.58, "median_deg": 0.55, "frames": 999, "offset_removed_mean_deg": 0.58}
+    text = report.format_tables({"ground": {"mean_deg": 0.68, "median_deg": 0.63, "frames": 999, "offset_removed_mean_deg": 0.53,
+                                            "pitch": tilt, "roll": dict(tilt, corr=None), "prior": prior}})
+    assert "| ours | 0.68 | 0.63 | 999 | 0.53 |" in text
+    assert "| calibrated prior (training starts here) | 0.58 | 0.55 | 999 | 0.58 |" in text
+    assert "| pitch | 0.56 | 0.77 | 0.53 | 0.15 / 0.61 | 0.64 |" in text and "| roll | 0.56 | 0.77 | 0.53 | 0.15 / 0.61 | – |" in text
 
 
 def test_tables_leave_out_missing_evaluations():

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -21,9 +23,11 @@ from roadsfm.geometry import (
     relative_transform,
     resize_intrinsics,
     sample_image,
+    tilt_normals,
     warp_by_depth,
     warp_by_homography,
 )
+from roadsfm.evaluation.ground import normal_tilts_deg
 from roadsfm.geometry.warp import project
 
 DT = torch.float64
@@ -287,3 +291,21 @@ def test_ground_plane_keeps_a_tilted_prior_unit_under_pitch_and_roll():
 def test_ground_plane_names_misshapen_residuals():
     with pytest.raises(ValueError, match="residuals"):
         ground_plane_from_residuals(torch.zeros(3), torch.tensor([0.0, -1.0, 0.0]), 1.65)
+
+
+def test_tilt_normals_pitch_offset_raises_the_pitch_by_the_offset_and_keeps_a_unit_normal():
+    normal = torch.tensor([[0.0, -math.cos(0.01), math.sin(0.01)]])
+    turned = tilt_normals(normal, 1.5)
+    before, after = normal_tilts_deg(normal.numpy())[0][0], normal_tilts_deg(turned.numpy())[0][0]
+    assert after - before == pytest.approx(1.5, abs=1e-5)
+    assert turned.norm().item() == pytest.approx(1.0, abs=1e-6)
+
+
+def test_tilt_normals_roll_offset_raises_the_roll_and_leaves_the_pitch():
+    normal = torch.tensor([[0.0, -math.cos(0.01), math.sin(0.01)], [0.0, -1.0, 0.0]])
+    turned = tilt_normals(normal, -0.8, "roll")
+    (p0, r0), (p1, r1) = normal_tilts_deg(normal.numpy()), normal_tilts_deg(turned.numpy())
+    assert r1 - r0 == pytest.approx([-0.8, -0.8], abs=1e-5)
+    assert p1[1] == pytest.approx(0.0, abs=1e-9)
+    with pytest.raises(ValueError, match="tilt must be one of"):
+        tilt_normals(normal, 1.0, "yaw")

@@ -12,7 +12,7 @@ import numpy as np
 import torch
 
 from ..data.kitti.calib import read_frame_calib
-from ..geometry import backproject, invert_intrinsics
+from ..geometry import backproject, invert_intrinsics, tilt_normals
 
 # The paper (Sec. 4): frames whose RANSAC road plane has an inlier ratio below 0.6 are not planar enough.
 MIN_INLIER_RATIO = 0.6
@@ -51,19 +51,22 @@ def normal_tilts_deg(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _tilt_errors(pred: np.ndarray, gt: np.ndarray) -> dict:
-    """How one tilt angle (N,) degrees follows the truth: bias (mean of pred - gt), rmse, the spread of
-    each, and their correlation (None where either is constant)."""
+    """How one tilt angle (N,) degrees follows the truth: bias (mean of pred - gt), rmse, error_std (the
+    standard deviation of pred - gt: the per-frame error once the constant offset is taken out, so that
+    rmse^2 = bias^2 + error_std^2), the spread of each, and their correlation (None where either is constant)."""
     pred_std, gt_std = float(pred.std()), float(gt.std())
     corr = float(np.corrcoef(pred, gt)[0, 1]) if len(pred) > 1 and pred_std > 0 and gt_std > 0 else None
     return {"bias_deg": float((pred - gt).mean()), "rmse_deg": float(np.sqrt(((pred - gt) ** 2).mean())),
-            "pred_std_deg": pred_std, "gt_std_deg": gt_std, "corr": corr}
+            "error_std_deg": float((pred - gt).std()), "pred_std_deg": pred_std, "gt_std_deg": gt_std, "corr": corr}
 
 
 def ground_normal_errors(pred_normals: np.ndarray, gt_normals: np.ndarray, valid: np.ndarray | None = None) -> dict:
-    """{mean_deg, median_deg, frames, pitch, roll} over frames (N, 3) where `valid` (N,) bool (default: all, and
-    any frame whose GT normal holds NaN is left out). pitch and roll (normal_tilts_deg) split the error into
-    its two tilts: {bias_deg, rmse_deg, pred_std_deg, gt_std_deg, corr} each, which tells a constant offset
-    from the prior (bias) from per-frame tracking (corr, spread)."""
+    """{mean_deg, median_deg, frames, offset_removed_mean_deg, pitch, roll} over frames (N, 3) where `valid`
+    (N,) bool (default: all, and any frame whose GT normal holds NaN is left out). pitch and roll
+    (normal_tilts_deg) split the error into its two tilts: {bias_deg, rmse_deg, error_std_deg, pred_std_deg,
+    gt_std_deg, corr} each, which tells a constant offset from the prior (bias) from per-frame tracking
+    (error_std, corr, spread). offset_removed_mean_deg is the mean angle once the predictions are turned back
+    by both biases: the error a calibration of the constant offset would leave."""
     pred_normals, gt_normals = np.asarray(pred_normals, dtype=np.float64), np.asarray(gt_normals, dtype=np.float64)
     if pred_normals.shape != gt_normals.shape or pred_normals.ndim != 2 or pred_normals.shape[1] != 3:
         raise ValueError(f"pred_normals and gt_normals must both be (N, 3), got {pred_normals.shape}, {gt_normals.shape}")
@@ -71,11 +74,16 @@ def ground_normal_errors(pred_normals: np.ndarray, gt_normals: np.ndarray, valid
     if valid is not None:
         keep &= np.asarray(valid, dtype=bool)
     if not keep.any():
-        return {"mean_deg": None, "median_deg": None, "frames": 0, "pitch": None, "roll": None}
+        return {"mean_deg": None, "median_deg": None, "frames": 0, "offset_removed_mean_deg": None, "pitch": None, "roll": None}
     angles = normal_angle_deg(pred_normals[keep], gt_normals[keep])
     (pred_pitch, pred_roll), (gt_pitch, gt_roll) = normal_tilts_deg(pred_normals[keep]), normal_tilts_deg(gt_normals[keep])
+    pitch, roll = _tilt_errors(pred_pitch, gt_pitch), _tilt_errors(pred_roll, gt_roll)
+    # the same normals turned back by their constant offsets: what per-frame tracking alone leaves
+    aligned = torch.from_numpy(pred_normals[keep])
+    aligned = tilt_normals(tilt_normals(aligned, -roll["bias_deg"], "roll"), -pitch["bias_deg"], "pitch").numpy()
     return {"mean_deg": float(angles.mean()), "median_deg": float(np.median(angles)), "frames": int(keep.sum()),
-            "pitch": _tilt_errors(pred_pitch, gt_pitch), "roll": _tilt_errors(pred_roll, gt_roll)}
+            "offset_removed_mean_deg": float(normal_angle_deg(aligned, gt_normals[keep]).mean()),
+            "pitch": pitch, "roll": roll}
 
 
 def _plane_through(points: np.ndarray) -> tuple[np.ndarray, float]:

@@ -105,16 +105,21 @@ def _homography_table(hom: dict) -> list[str]:
 
 def _ground_table(g: dict) -> list[str]:
     lines = ["### Ground normal error (degrees)", "",
-             *_table(["method", "mean °", "median °", "frames"],
-                     [["ours", _fmt(g.get("mean_deg"), 2), _fmt(g.get("median_deg"), 2), _fmt(g.get("frames"))]])]
+             *_table(["method", "mean °", "median °", "frames", "mean ° without the constant offset"],
+                     [[name, _fmt(r.get("mean_deg"), 2), _fmt(r.get("median_deg"), 2), _fmt(r.get("frames")),
+                       _fmt(r.get("offset_removed_mean_deg"), 2)]
+                      for name, r in (("ours", g), ("calibrated prior (training starts here)", g.get("prior"))) if r])]
     tilts = [(name, g[name]) for name in ("pitch", "roll") if g.get(name)]
     if tilts:
-        lines += ["", *_table(["tilt", "bias °", "rmse °", "spread ° (ours / GT)", "correlation"],
-                              [[name, _fmt(t.get("bias_deg"), 2), _fmt(t.get("rmse_deg"), 2),
+        lines += ["", *_table(["tilt", "bias °", "rmse °", "error sd °", "spread ° (ours / GT)", "correlation"],
+                              [[name, _fmt(t.get("bias_deg"), 2), _fmt(t.get("rmse_deg"), 2), _fmt(t.get("error_std_deg"), 2),
                                 f"{_fmt(t.get('pred_std_deg'), 2)} / {_fmt(t.get('gt_std_deg'), 2)}", _fmt(t.get("corr"), 2)]
                                for name, t in tilts]),
                   "", "Pitch: atan2(N_z, -N_y), the normal's tilt towards the optical axis; roll: atan2(N_x, -N_y). "
-                  "Bias is the mean of ours - GT; spread the standard deviation over frames."]
+                  "Bias is the mean of ours - GT, error sd the standard deviation of ours - GT (the per-frame error "
+                  "without the constant offset; the calibrated prior's is the GT spread); spread the standard "
+                  "deviation over frames. Without the constant offset: the mean angle once ours are turned back by "
+                  "the pitch and roll biases (what calibrating a fixed offset away would leave)."]
     return lines
 
 

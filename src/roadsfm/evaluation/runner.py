@@ -295,7 +295,8 @@ def _evaluate_sequence(seq, model, ablation, data, cfg, metrics, figures, out_di
     if "homography" in wanted:
         _evaluate_homography(seq, preds.get("ours"), data, frames, gt_poses, gt_planes, K_native, cfg, metrics, figures, out_dir, progress)
     if "ground" in wanted and "ours" in preds and preds["ours"].normals is not None:
-        _evaluate_ground(seq, preds["ours"], data, gt_planes, K_native, metrics, figures, out_dir)
+        prior = model.ground_net.normal_prior.double().cpu().numpy()
+        _evaluate_ground(seq, preds["ours"], prior, data, gt_planes, K_native, metrics, figures, out_dir)
 
 
 def _merge_depth(metrics: dict, pred: SequencePrediction) -> None:
@@ -459,7 +460,9 @@ def _gt_homography(gt_poses, gt_planes, t: int, s: int, K: np.ndarray) -> np.nda
     )[0].numpy()
 
 
-def _evaluate_ground(seq, pred, data, gt_planes, K_native, metrics, figures, out_dir):
+def _evaluate_ground(seq, pred, prior, data, gt_planes, K_native, metrics, figures, out_dir):
+    """Ground-normal errors of ours, and of the calibrated prior N_bar (3,) that training starts from, pooled
+    over the test sequences into metrics["ground"] (the prior's under metrics["ground"]["prior"])."""
     frames = pred.frames
     if gt_planes is not None:
         gt = gt_planes[frames, :3]
@@ -478,8 +481,11 @@ def _evaluate_ground(seq, pred, data, gt_planes, K_native, metrics, figures, out
     store = metrics.setdefault("_ground", {"pred": [], "gt": []})
     store["pred"].append(pred.normals)
     store["gt"].append(gt)
-    pooled = ground_normal_errors(np.concatenate(store["pred"]), np.concatenate(store["gt"]))
+    gt_all = np.concatenate(store["gt"])
+    pooled = ground_normal_errors(np.concatenate(store["pred"]), gt_all)
     pooled["gt"] = source
+    at_prior = ground_normal_errors(np.tile(prior, (len(gt_all), 1)), gt_all)
+    pooled["prior"] = {k: at_prior[k] for k in ("mean_deg", "median_deg", "frames", "offset_removed_mean_deg")}
     metrics["ground"] = pooled
     if gt_planes is not None:
         i = len(frames) // 2

@@ -1,7 +1,7 @@
 """Frames, pixels, poses, planes and warps: the project's one convention (docs/DESIGN.md)."""
 
 from .camera import crop_intrinsics, flip_intrinsics, invert_intrinsics, kitti_like_intrinsics, resize_intrinsics
-from .plane import ground_plane_from_residuals, plane_depth, plane_homography, rotation_x, rotation_z
+from .plane import TILTS, ground_plane_from_residuals, plane_depth, plane_homography, rotation_x, rotation_z, tilt_normals
 from .pose import (
     invert_transform,
     kitti_rows_to_matrices,
@@ -15,6 +15,7 @@ from .warp import ALIGN_CORNERS, backproject, pixel_grid, pixels_to_grid, projec
 
 __all__ = [
     "ALIGN_CORNERS",
+    "TILTS",
     "backproject",
     "crop_intrinsics",
     "flip_intrinsics",
@@ -37,6 +38,7 @@ __all__ = [
     "rotation_x",
     "rotation_z",
     "sample_image",
+    "tilt_normals",
     "warp_by_depth",
     "warp_by_homography",
 ]

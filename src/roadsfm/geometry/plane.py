@@ -6,7 +6,12 @@ Plane in the camera frame at t: N^T P + h = 0, N a unit normal pointing up
 
 from __future__ import annotations
 
+import math
+
 import torch
+
+# The plane's two tilts (evaluation.ground.normal_tilts_deg): pitch towards the optical axis, roll sideways.
+TILTS = ("pitch", "roll")
 
 
 def _check(x: torch.Tensor, shape: tuple, name: str) -> None:
@@ -102,3 +107,16 @@ def plane_depth(inv_K: torch.Tensor, normal: torch.Tensor, height: torch.Tensor,
     z = -height.view(-1, 1) / denom
     z = torch.where(z > 0, z, torch.full_like(z, float("inf")))
     return z.reshape(-1, 1, height_px, width_px)
+
+
+def tilt_normals(normal: torch.Tensor, offset_deg: float, tilt: str = "pitch") -> torch.Tensor:
+    """Normals (B, 3) turned so that one of their tilts (evaluation.ground.normal_tilts_deg) grows by
+    offset_deg: pitch atan2(N_z, -N_y) by a turn about the camera x axis (exact for N_x = 0), roll
+    atan2(N_x, -N_y) by a turn about its z axis (exact for N_z = 0). Unit length is kept."""
+    if normal.dim() != 2 or normal.shape[1] != 3:
+        raise ValueError(f"normal must have shape (B, 3), got {tuple(normal.shape)}")
+    if tilt not in TILTS:
+        raise ValueError(f"tilt must be one of {TILTS}, got {tilt!r}")
+    angle = torch.full((normal.shape[0],), math.radians(offset_deg), dtype=normal.dtype, device=normal.device)
+    R = rotation_x(-angle) if tilt == "pitch" else rotation_z(angle)
+    return (R @ normal.unsqueeze(-1)).squeeze(-1)
