@@ -117,3 +117,25 @@ def test_evaluate_logs_tables_and_figures_to_wandb_offline(tiny_world, trained_c
     runs = list((tmp_path / "wandb").glob("offline-run-*"))
     assert len(runs) == 1 and any(runs[0].glob("*.wandb"))
 
+
+def test_diagnose_command_writes_pose_errors_and_landscapes_of_a_checkpoint(tiny_world, trained_checkpoint, tmp_path, capsys):
+    from roadsfm.evaluation.diagnose import POSE_SOURCES, main
+
+    out = tmp_path / "diagnosis.json"
+    data = [f"data.root={tiny_world}", "data.height=64", "data.width=160", "data.num_workers=0"]
+    argv = ["plane", str(trained_checkpoint), *data, "--batches", "1", "--batch-size", "2", "--offsets", "-1", "0", "1"]
+    assert main([*argv, "--out", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert result["samples"] == 2 and result["offsets_deg"] == [-1.0, 0.0, 1.0]
+    for frame in result["frames"].values():
+        assert set(frame["landscape"]) == set(POSE_SOURCES)
+        assert all(len(s["loss"]) == 3 and s["best_offset_deg"] in (-1.0, 0.0, 1.0) for s in frame["landscape"].values())
+        assert len(frame["rotation_error_deg"]["rms"]) == 3 and frame["shift_px"]["predicted"] > 0
+    printed = capsys.readouterr().out
+    assert "rotation_y" in printed and "Ground-CNN: normal error" in printed
+    with pytest.raises(SystemExit):
+        main(["plane", str(tmp_path / "none.ckpt"), *data])
+    assert "none.ckpt does not exist" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["plane", str(trained_checkpoint), *data, "data.frame_ids=[0,-1]", "--batches", "1"])
+    assert "differ from the checkpoint's [0, -1, 1]" in capsys.readouterr().err

@@ -1,0 +1,354 @@
+"""Why a trained Ground-CNN sits where it does: which ego-motion errors move the road homography loss's
+optimum off the true plane, and how much the plane in the camera frame varies along a trajectory.
+
+`python -m roadsfm.evaluation.diagnose plane CKPT [overrides]` loads a checkpoint and, on validation batches
+with GT poses and planes (the synthetic world), prints the Pose-CNN's errors, the Ground-CNN's offsets and the
+homography loss over pitch (or roll) offsets of the true plane under the true pose, the predicted pose, and
+mixes of the two (one error at a time). `... trajectory POSES.txt ...` prints the pitch of the road ahead in the camera frame along
+KITTI-format trajectories (KITTI's GT or a synthetic world's), the spread a Ground-CNN has to track.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+from kornia.geometry.conversions import axis_angle_to_rotation_matrix, rotation_matrix_to_axis_angle
+
+from ..atomic import atomic_write_text
+from ..geometry import TILTS, kitti_rows_to_matrices, plane_homography, tilt_normals
+from ..losses import homography_loss
+from .ground import ground_normal_errors
+from .homography import dense_homography_error
+
+# Where the ego-motion of a mixed pose comes from: the truth, the Pose-CNN, or the truth with one part of
+# the Pose-CNN's error put in (its whole rotation error, the error about one camera axis, its translation
+# direction at the true length, or its translation length along the true direction).
+POSE_SOURCES = ("true", "predicted", "rotation", "rotation_x", "rotation_y", "rotation_z", "direction", "length")
+# Tilt offsets of the plane (degrees) scanned by default: the Ground-CNN's pitch biases seen so far are 0.5-2.7 deg.
+DEFAULT_OFFSETS_DEG = tuple(np.round(np.arange(-1.5, 2.51, 0.25), 2).tolist())
+# The stretch of road ahead whose slope stands for the plane a camera sees (metres along the path): KITTI's
+# lowest image row meets the road about 6 m ahead, and beyond 25 m the road covers few pixels.
+ROAD_AHEAD_M = (5.0, 25.0)
+
+
+def _check_T(T: torch.Tensor, name: str) -> None:
+    if T.dim() != 3 or T.shape[1:] != (4, 4):
+        raise ValueError(f"{name} must have shape (B, 4, 4), got {tuple(T.shape)}")
+
+
+def rotation_errors_deg(pred_T: torch.Tensor, gt_T: torch.Tensor) -> torch.Tensor:
+    """Rotation error (B, 3) in degrees: the axis-angle vector of R_pred R_gt^T, components about the
+    camera's x (pitch), y (yaw) and z (roll) axes. pred_T, gt_T: (B, 4, 4) T_{t->s}."""
+    _check_T(pred_T, "pred_T")
+    _check_T(gt_T, "gt_T")
+    R = pred_T[:, :3, :3].double() @ gt_T[:, :3, :3].double().transpose(1, 2)
+    return torch.rad2deg(rotation_matrix_to_axis_angle(R)).to(pred_T.dtype)
+
+
+def mixed_pose(pred_T: torch.Tensor, gt_T: torch.Tensor, source: str) -> torch.Tensor:
+    """T_{t->s} (B, 4, 4) with the ego-motion part named by `source` (POSE_SOURCES) from the Pose-CNN's
+    pred_T and the rest from the truth gt_T (both (B, 4, 4))."""
+    _check_T(pred_T, "pred_T")
+    _check_T(gt_T, "gt_T")
+    if source not in POSE_SOURCES:
+        raise ValueError(f"pose source must be one of {POSE_SOURCES}, got {source!r}")
+    if source == "predicted":
+        return pred_T.clone()
+    T = gt_T.clone()
+    t_gt, t_pred = gt_T[:, :3, 3], pred_T[:, :3, 3]
+    if source == "rotation":
+        T[:, :3, :3] = pred_T[:, :3, :3]
+    elif source.startswith("rotation_"):
+        axis = "xyz".index(source[-1])
+        error = torch.deg2rad(rotation_errors_deg(pred_T, gt_T))
+        only = torch.zeros_like(error)
+        only[:, axis] = error[:, axis]
+        T[:, :3, :3] = axis_angle_to_rotation_matrix(only) @ gt_T[:, :3, :3]
+    elif source == "direction":
+        T[:, :3, 3] = t_pred / t_pred.norm(dim=1, keepdim=True).clamp_min(1e-9) * t_gt.norm(dim=1, keepdim=True)
+    elif source == "length":
+        T[:, :3, 3] = t_gt / t_gt.norm(dim=1, keepdim=True).clamp_min(1e-9) * t_pred.norm(dim=1, keepdim=True)
+    return T
+
+
+def tilt_landscape(target: torch.Tensor, source: torch.Tensor, K: torch.Tensor, s_T_t: torch.Tensor,
+                   plane: torch.Tensor, road_mask: torch.Tensor,
+                   offsets_deg: Sequence[float] = DEFAULT_OFFSETS_DEG, tilt: str = "pitch") -> torch.Tensor:
+    """The road homography loss (len(offsets_deg),) of one frame pair under ego-motion s_T_t for the
+    plane `plane` with its tilt (pitch or roll) offset by each of offsets_deg.
+
+    Args:
+        target, source: (B, 3, H, W) frames t and s in [0, 1].
+        K: (B, 3, 3) intrinsics in pixels of these images.
+        s_T_t: (B, 4, 4) T_{t->s}.
+        plane: (B, 4) (nx, ny, nz, h) of frame t (METHOD.md: N^T P + h = 0, N up).
+        road_mask: (B, 1, H, W) road mask of frame t.
+    """
+    if plane.dim() != 2 or plane.shape[1] != 4:
+        raise ValueError(f"plane must have shape (B, 4) of (nx, ny, nz, h), got {tuple(plane.shape)}")
+    losses = []
+    for offset in offsets_deg:
+        H = plane_homography(K, s_T_t, tilt_normals(plane[:, :3], offset, tilt), plane[:, 3])
+        losses.append(homography_loss(target, source, H, road_mask).loss)
+    return torch.stack(losses)
+
+
+def homography_shift_px(K: torch.Tensor, T_a: torch.Tensor, plane_a: torch.Tensor, T_b: torch.Tensor,
+                        plane_b: torch.Tensor, road_mask: torch.Tensor, stride: int = 2) -> np.ndarray:
+    """Per sample (B,): the mean distance in pixels between where two (pose, plane) hypotheses send the road
+    pixels of frame t (evaluation.homography.dense_homography_error on every `stride`-th pixel); NaN for a
+    sample without road. K (B, 3, 3), T_a/T_b (B, 4, 4) T_{t->s}, plane_a/plane_b (B, 4), road_mask (B, 1, H, W)."""
+    H_a = plane_homography(K, T_a, plane_a[:, :3], plane_a[:, 3]).double().cpu().numpy()
+    H_b = plane_homography(K, T_b, plane_b[:, :3], plane_b[:, 3]).double().cpu().numpy()
+    masks = road_mask[:, 0].cpu().numpy() > 0.5
+    return np.array([dense_homography_error(H_a[i], H_b[i], masks[i], stride) if masks[i].any() else np.nan
+                     for i in range(len(masks))])
+
+
+def _stats(rows: list[np.ndarray]) -> dict:
+    values = np.concatenate(rows).astype(np.float64)
+    return {"mean": values.mean(0).round(4).tolist(), "rms": np.sqrt((values**2).mean(0)).round(4).tolist()}
+
+
+def _gain(pred: list[np.ndarray], gt: list[np.ndarray]) -> dict:
+    """Per axis: the least-squares slope of predicted on true rotation (1: full size, < 1: shrunk towards 0)
+    and their correlation; None for an axis the truth does not move about."""
+    p, g = np.concatenate(pred).astype(np.float64), np.concatenate(gt).astype(np.float64)
+    slope, corr = [], []
+    for a in range(p.shape[1]):
+        var = g[:, a].var()
+        ok = var > 1e-12 and p[:, a].var() > 1e-12
+        slope.append(round(float(np.cov(p[:, a], g[:, a], bias=True)[0, 1] / var), 4) if var > 1e-12 else None)
+        corr.append(round(float(np.corrcoef(p[:, a], g[:, a])[0, 1]), 4) if ok else None)
+    return {"slope": slope, "corr": corr}
+
+
+def plane_diagnosis(model, batches: Iterable[Mapping[str, torch.Tensor]], frame_ids: Sequence[int],
+                    offsets_deg: Sequence[float] = DEFAULT_OFFSETS_DEG,
+                    sources: Sequence[str] = POSE_SOURCES, tilt: str = "pitch") -> dict:
+    """Pose errors and homography-loss landscapes of a RoadSfMModule over batches (sample dicts of
+    docs/DESIGN.md with pose_gt and plane_gt), per source frame id, over offsets of the plane's `tilt`.
+
+    Returns {"samples", "offsets_deg", "ground" (evaluation.ground.ground_normal_errors of the Ground-CNN on
+    these batches, None without one), "frames": {fid: {"rotation_error_deg": {mean, rms} (x, y, z),
+    "rotation_gain": {slope, corr} (x, y, z) of the predicted on the true axis-angle rotation,
+    "translation_error_m": {mean, rms} (x, y, z) of t_pred - t_gt, "shift_px": mean road-pixel shift of
+    the homography from the Pose-CNN's errors ("predicted", "rotation", "translation") and from a +1 deg
+    tilt of the true plane ("tilt_1deg"), "landscape": {source: {"loss", "best_offset_deg"}}}}}.
+    """
+    for source in sources:
+        if source not in POSE_SOURCES:
+            raise ValueError(f"pose source must be one of {POSE_SOURCES}, got {source!r}")
+    if tilt not in TILTS:
+        raise ValueError(f"tilt must be one of {TILTS}, got {tilt!r}")
+    fids = [int(f) for f in frame_ids[1:]]
+    acc = {f: {"rot": [], "rot_pred": [], "rot_gt": [], "trans": [], "loss": {s: 0.0 for s in sources},
+               "shift": {k: [] for k in ("predicted", "rotation", "translation", "tilt_1deg")}} for f in fids}
+    batches_seen, samples = 0, 0
+    normals, gt_normals = [], []
+    with torch.no_grad():
+        for batch in batches:
+            if not (bool(batch["has_pose_gt"].all()) and bool(batch["has_plane_gt"].all())):
+                raise ValueError("plane diagnosis needs GT poses and planes for every sample (the synthetic world has them)")
+            out = model(batch["image"])
+            images, K = batch["image"].float(), batch["K"].float()
+            plane, mask = batch["plane_gt"].float(), batch["road_mask"].float()
+            if out.get("normal") is not None:
+                normals.append(out["normal"].float().numpy())
+                gt_normals.append(plane[:, :3].numpy())
+            tilted = torch.cat([tilt_normals(plane[:, :3], 1.0, tilt), plane[:, 3:]], dim=1)
+            for j, fid in enumerate(fids):
+                gt_T, pred_T = batch["pose_gt"][:, j + 1].float(), out["s_T_t"][:, j].float()
+                a = acc[fid]
+                a["rot"].append(rotation_errors_deg(pred_T, gt_T).numpy())
+                for key, T in (("rot_pred", pred_T), ("rot_gt", gt_T)):
+                    a[key].append(np.degrees(rotation_matrix_to_axis_angle(T[:, :3, :3].double()).numpy()))
+                a["trans"].append((pred_T[:, :3, 3] - gt_T[:, :3, 3]).numpy())
+                for name, T in (("predicted", pred_T), ("rotation", mixed_pose(pred_T, gt_T, "rotation"))):
+                    a["shift"][name].append(homography_shift_px(K, T, plane, gt_T, plane, mask))
+                translation_only = gt_T.clone()
+                translation_only[:, :3, 3] = pred_T[:, :3, 3]
+                a["shift"]["translation"].append(homography_shift_px(K, translation_only, plane, gt_T, plane, mask))
+                a["shift"]["tilt_1deg"].append(homography_shift_px(K, gt_T, tilted, gt_T, plane, mask))
+                for source in sources:
+                    T = mixed_pose(pred_T, gt_T, source)
+                    a["loss"][source] += tilt_landscape(images[:, 0], images[:, j + 1], K, T, plane, mask, offsets_deg, tilt).numpy()
+            batches_seen += 1
+            samples += images.shape[0]
+    if batches_seen == 0:
+        raise ValueError("plane diagnosis got no batch")
+    frames = {}
+    for fid, a in acc.items():
+        landscape = {}
+        for source in sources:
+            loss = a["loss"][source] / batches_seen
+            landscape[source] = {"loss": loss.round(6).tolist(), "best_offset_deg": float(offsets_deg[int(loss.argmin())])}
+        frames[str(fid)] = {
+            "rotation_error_deg": _stats(a["rot"]),
+            "rotation_gain": _gain(a["rot_pred"], a["rot_gt"]),
+            "translation_error_m": _stats(a["trans"]),
+            "shift_px": {k: round(float(np.nanmean(np.concatenate(v))), 4) for k, v in a["shift"].items()},
+            "landscape": landscape,
+        }
+    ground = ground_normal_errors(np.concatenate(normals), np.concatenate(gt_normals)) if normals else None
+    return {"samples": samples, "tilt": tilt, "offsets_deg": list(offsets_deg), "ground": ground, "frames": frames}
+
+
+def road_ahead_pitch_deg(world_T_cam: np.ndarray, ahead_m: tuple[float, float] = ROAD_AHEAD_M) -> np.ndarray:
+    """Pitch (N,) in degrees of the road ahead in each camera frame, in the sense of
+    evaluation.ground.normal_tilts_deg (positive: the plane's normal leans towards the optical axis).
+
+    The camera keeps its height over the road, so the path it drives between ahead_m[0] and ahead_m[1]
+    metres on runs parallel to the road there: with d that path's direction in camera i (a least-squares
+    line through the origin in the y-z plane, camera y down), N^T d = 0 gives tan(pitch) = d_y / d_z.
+    NaN where fewer than 3 later frames lie in that stretch (the end of a drive).
+
+    world_T_cam: (N, 4, 4) camera-to-world poses (KITTI pose files: camera i in the frame of camera 0).
+    """
+    T = np.asarray(world_T_cam, dtype=np.float64)
+    if T.ndim != 3 or T.shape[1:] not in ((4, 4), (3, 4)):
+        raise ValueError(f"world_T_cam must have shape (N, 4, 4) or (N, 3, 4), got {T.shape}")
+    near, far = ahead_m
+    if not 0 <= near < far:
+        raise ValueError(f"ahead_m must be (near, far) with 0 <= near < far metres, got {ahead_m}")
+    centres, R = T[:, :3, 3], T[:, :3, :3]
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(centres, axis=0), axis=1))])
+    out = np.full(len(T), np.nan)
+    for i in range(len(T)):
+        ahead = (arc - arc[i] >= near) & (arc - arc[i] <= far)
+        ahead[: i + 1] = False
+        if ahead.sum() < 3:
+            continue
+        p = (centres[ahead] - centres[i]) @ R[i]  # R_i^T (c_j - c_i): the later centres in camera i
+        slope = float((p[:, 1] * p[:, 2]).sum() / (p[:, 2] ** 2).sum())
+        out[i] = math.degrees(math.atan(slope))
+    return out
+
+
+def _spread(values: np.ndarray) -> dict:
+    v = values[np.isfinite(values)]
+    if len(v) == 0:
+        return {"frames": 0}
+    p5, p95 = np.percentile(v, [5, 95])
+    return {"frames": int(len(v)), "mean_deg": round(float(v.mean()), 3), "std_deg": round(float(v.std()), 3),
+            "p5_deg": round(float(p5), 3), "p95_deg": round(float(p95), 3)}
+
+
+def _num(x) -> str:
+    return "-" if x is None else f"{x:.3f}"
+
+
+def _vec(values) -> str:
+    return "(" + ", ".join(_num(v) for v in values) + ")"
+
+
+def _format_plane(result: dict) -> str:
+    offsets = result["offsets_deg"]
+    lines = [f"{result['samples']} samples"]
+    ground = result.get("ground")
+    if ground:
+        pitch, roll = ground["pitch"], ground["roll"]
+        lines.append(f"Ground-CNN: normal error {ground['mean_deg']:.3f} deg ({ground['offset_removed_mean_deg']:.3f} without "
+                     f"its constant offset); pitch bias {pitch['bias_deg']:+.3f}, error sd {pitch['error_std_deg']:.3f}, "
+                     f"corr {_num(pitch['corr'])}; roll bias {roll['bias_deg']:+.3f}, corr {_num(roll['corr'])}")
+    lines.append(f"homography loss over the {result['tilt']} offset of the true plane (deg): " + " ".join(f"{o:+g}" for o in offsets))
+    for fid, r in result["frames"].items():
+        rot, tr, shift = r["rotation_error_deg"], r["translation_error_m"], r["shift_px"]
+        lines += [
+            f"source frame {fid}:",
+            f"  rotation error deg (x pitch, y yaw, z roll): mean {_vec(rot['mean'])}  rms {_vec(rot['rms'])}",
+            f"  rotation gain (slope of predicted on true; x, y, z): {_vec(r['rotation_gain']['slope'])}  "
+            f"corr {_vec(r['rotation_gain']['corr'])}",
+            f"  translation error m (x, y, z): mean {_vec(tr['mean'])}  rms {_vec(tr['rms'])}",
+            f"  road-pixel shift px: Pose-CNN {shift['predicted']}, its rotation {shift['rotation']}, "
+            f"its translation {shift['translation']}; +1 deg of plane {result['tilt']} {shift['tilt_1deg']}",
+        ]
+        for source, s in r["landscape"].items():
+            lines.append(f"  {source:<11} best {s['best_offset_deg']:+.2f}  " + " ".join(f"{x:.5f}" for x in s["loss"]))
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m roadsfm.evaluation.diagnose plane CKPT [--batches N] [overrides]` or
+    `python -m roadsfm.evaluation.diagnose trajectory POSES.txt [...]`."""
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m roadsfm.evaluation.diagnose", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("plane", help="pose errors and homography-loss landscapes of a checkpoint")
+    p.add_argument("ckpt", help="a checkpoint written by train.py")
+    p.add_argument("overrides", nargs="*", help="train-config overrides for the data, e.g. experiment=quickstart")
+    p.add_argument("--batches", type=int, default=4, help="validation batches to use (default 4)")
+    p.add_argument("--batch-size", type=int, default=16)
+    p.add_argument("--split", choices=["val", "train"], default="val",
+                   help="batches of the validation or the training split (add data.flip_augment=false for unflipped ones)")
+    p.add_argument("--tilt", choices=TILTS, default="pitch", help="which tilt of the plane to scan (default pitch)")
+    p.add_argument("--offsets", type=float, nargs="+", default=list(DEFAULT_OFFSETS_DEG), help="tilt offsets, degrees")
+    p.add_argument("--sources", nargs="+", default=list(POSE_SOURCES), choices=POSE_SOURCES)
+    p.add_argument("--out", type=Path, help="also write the result as JSON here")
+    t = sub.add_parser("trajectory", help="pitch of the road ahead along KITTI-format pose files")
+    t.add_argument("poses", nargs="+", type=Path, help="KITTI pose files (12 numbers a line)")
+    t.add_argument("--ahead", type=float, nargs=2, default=list(ROAD_AHEAD_M), metavar=("NEAR", "FAR"))
+    t.add_argument("--out", type=Path, help="also write the result as JSON here")
+    args = parser.parse_args(argv)
+    if args.command == "plane":
+        if args.batches < 1:
+            parser.error(f"--batches must be at least 1, got {args.batches}")
+        result = _run_plane(args, parser)
+        print(_format_plane(result))
+    else:
+        result = {}
+        for path in args.poses:
+            if not path.is_file():
+                parser.error(f"poses file {path} does not exist")
+            try:
+                rows = np.loadtxt(path, ndmin=2)
+                poses = kitti_rows_to_matrices(rows)
+            except ValueError as err:
+                parser.error(f"poses file {path}: {err}")
+            result[str(path)] = _spread(road_ahead_pitch_deg(poses, tuple(args.ahead)))
+            print(f"{path}: road-ahead pitch {result[str(path)]}")
+    if args.out is not None:
+        atomic_write_text(args.out, json.dumps(result, indent=2))
+    return 0
+
+
+def _run_plane(args, parser) -> dict:
+    import itertools
+    import os
+
+    import hydra
+    from hydra import compose, initialize_config_dir
+    from hydra.core.hydra_config import HydraConfig
+    from omegaconf import open_dict
+
+    from ..config import CONFIG_DIR, register_resolvers
+    from .runner import load_model
+
+    if not Path(args.ckpt).is_file():
+        parser.error(f"checkpoint {args.ckpt} does not exist")
+    model = load_model(args.ckpt)
+    register_resolvers()
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+        cfg = compose("train", overrides=[*args.overrides, f"data.batch_size={args.batch_size}"], return_hydra_config=True)
+    with open_dict(cfg):  # what @hydra.main would set: paths resolve against the working directory
+        cfg.hydra.runtime.cwd = os.getcwd()
+        cfg.hydra.runtime.output_dir = os.getcwd()
+    HydraConfig.instance().set_config(cfg)
+    datamodule = hydra.utils.instantiate(cfg.data)
+    datamodule.setup("fit")
+    if list(datamodule.frame_ids) != list(model.frame_ids):
+        parser.error(f"data frame_ids {list(datamodule.frame_ids)} differ from the checkpoint's {list(model.frame_ids)}")
+    loader = datamodule.val_dataloader() if args.split == "val" else datamodule.train_dataloader()
+    batches = itertools.islice(iter(loader), args.batches)
+    return plane_diagnosis(model, batches, model.frame_ids, args.offsets, args.sources, args.tilt)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

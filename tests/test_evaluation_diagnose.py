@@ -1,0 +1,201 @@
+"""The plane diagnosis: mixed poses, pitch offsets, homography-loss landscapes and the road-ahead pitch."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from kornia.geometry.conversions import axis_angle_to_rotation_matrix
+from train_helpers import compose_config, tiny_overrides
+
+import hydra
+from roadsfm.evaluation.diagnose import (
+    main,
+    mixed_pose,
+    tilt_landscape,
+    tilt_normals,
+    plane_diagnosis,
+    road_ahead_pitch_deg,
+    rotation_errors_deg,
+)
+from roadsfm.evaluation.ground import normal_tilts_deg
+
+KITTI_GT = Path(__file__).parent / "fixtures" / "kitti_odometry" / "gt"
+
+
+def pose(axis_angle_deg, t) -> torch.Tensor:
+    T = torch.eye(4).repeat(1, 1, 1)
+    T[0, :3, :3] = axis_angle_to_rotation_matrix(torch.deg2rad(torch.tensor([axis_angle_deg], dtype=torch.float32)))[0]
+    T[0, :3, 3] = torch.tensor(t, dtype=torch.float32)
+    return T
+
+
+def test_rotation_error_is_the_axis_angle_of_pred_against_truth():
+    gt = pose([0.3, 0.0, 0.0], [0.0, 0.0, 1.0])
+    pred = pose([0.0, 0.5, 0.0], [0.0, 0.0, 1.0]) @ gt  # an extra 0.5 deg of yaw on top of the truth
+    assert rotation_errors_deg(pred, gt)[0].tolist() == pytest.approx([0.0, 0.5, 0.0], abs=1e-4)
+
+
+def test_mixed_pose_takes_one_part_of_the_error_and_the_rest_from_the_truth():
+    gt = pose([0.1, -0.2, 0.05], [0.02, -0.01, 1.0])
+    pred = pose([0.4, 0.3, -0.2], [0.1, 0.05, 1.3])
+    errors = rotation_errors_deg(pred, gt)[0]
+    assert torch.equal(mixed_pose(pred, gt, "true"), gt)
+    assert torch.equal(mixed_pose(pred, gt, "predicted"), pred)
+    for axis, name in enumerate(("rotation_x", "rotation_y", "rotation_z")):
+        mixed = mixed_pose(pred, gt, name)
+        expected = torch.zeros(3)
+        expected[axis] = errors[axis]
+        assert rotation_errors_deg(mixed, gt)[0].tolist() == pytest.approx(expected.tolist(), abs=1e-4)
+        assert torch.equal(mixed[:, :3, 3], gt[:, :3, 3])
+    rotation = mixed_pose(pred, gt, "rotation")
+    assert torch.allclose(rotation[:, :3, :3], pred[:, :3, :3]) and torch.equal(rotation[:, :3, 3], gt[:, :3, 3])
+    direction, length = mixed_pose(pred, gt, "direction")[0, :3, 3], mixed_pose(pred, gt, "length")[0, :3, 3]
+    t_gt, t_pred = gt[0, :3, 3], pred[0, :3, 3]
+    assert direction.norm().item() == pytest.approx(t_gt.norm().item(), rel=1e-6)
+    assert torch.allclose(direction / direction.norm(), t_pred / t_pred.norm(), atol=1e-6)
+    assert length.norm().item() == pytest.approx(t_pred.norm().item(), rel=1e-6)
+    assert torch.allclose(length / length.norm(), t_gt / t_gt.norm(), atol=1e-6)
+    with pytest.raises(ValueError, match="pose source must be one of"):
+        mixed_pose(pred, gt, "yaw")
+
+
+@pytest.fixture(scope="module")
+def val_batches(tiny_world, tmp_path_factory):
+    cfg = compose_config("train", tiny_overrides(tiny_world) + ["data.batch_size=4"], tmp_path_factory.mktemp("diag"))
+    datamodule = hydra.utils.instantiate(cfg.data)
+    datamodule.setup("fit")
+    return list(itertools.islice(iter(datamodule.val_dataloader()), 1))
+
+
+def test_landscape_under_the_true_pose_is_lowest_at_the_true_plane(val_batches):
+    b = val_batches[0]
+    offsets = [-2.0, -1.0, 0.0, 1.0, 2.0]
+    loss = tilt_landscape(b["image"][:, 0], b["image"][:, 2], b["K"], b["pose_gt"][:, 2], b["plane_gt"], b["road_mask"], offsets)
+    assert loss.shape == (5,)
+    # at 160x64 the loss rises by about 13 % over 2 deg either way (0.0078 -> 0.0088 / 0.0090)
+    assert loss[0] > loss[1] > loss[2] < loss[3] < loss[4]
+    assert loss[0] > 1.1 * loss[2] and loss[4] > 1.1 * loss[2]
+
+
+def test_roll_moves_the_road_homography_less_than_pitch(val_batches):
+    # forward motion over the road: a sideways tilt changes depth across the image, a forward tilt along it
+    b = val_batches[0]
+    args = (b["image"][:, 0], b["image"][:, 2], b["K"], b["pose_gt"][:, 2], b["plane_gt"], b["road_mask"], [0.0, 2.0])
+    pitch, roll = tilt_landscape(*args, tilt="pitch"), tilt_landscape(*args, tilt="roll")
+    assert roll[1] - roll[0] < 0.5 * (pitch[1] - pitch[0])
+
+
+class TruePoseModel:
+    """Stands in for a RoadSfMModule whose Pose-CNN is exact: it answers each batch with that batch's GT poses."""
+
+    def __init__(self, batches, scale: float = 1.0, pitch_offset_deg: float | None = None):
+        self.truth = iter([(b["pose_gt"][:, 1:].clone(), b["plane_gt"][:, :3]) for b in batches])
+        self.scale, self.pitch_offset_deg = scale, pitch_offset_deg
+
+    def __call__(self, images):
+        T, normal = next(self.truth)
+        T[..., :3, 3] *= self.scale
+        out = {"s_T_t": T}
+        if self.pitch_offset_deg is not None:  # a Ground-CNN that is off by a constant pitch
+            out["normal"] = tilt_normals(normal, self.pitch_offset_deg)
+        return out
+
+
+def test_diagnosis_of_an_exact_pose_has_no_error_and_one_landscape(val_batches):
+    offsets = [-1.0, 0.0, 1.0]
+    result = plane_diagnosis(TruePoseModel(val_batches), val_batches, [0, -1, 1], offsets)
+    assert result["samples"] == 4 and set(result["frames"]) == {"-1", "1"}
+    assert result["ground"] is None  # no Ground-CNN output
+    frame = result["frames"]["1"]
+    assert frame["rotation_error_deg"]["rms"] == pytest.approx([0, 0, 0], abs=1e-3)
+    assert frame["rotation_gain"]["slope"] == pytest.approx([1.0, 1.0, 1.0], abs=1e-3)
+    assert frame["rotation_gain"]["corr"] == pytest.approx([1.0, 1.0, 1.0], abs=1e-3)
+    assert frame["translation_error_m"]["rms"] == pytest.approx([0, 0, 0], abs=1e-6)
+    assert frame["shift_px"]["predicted"] == pytest.approx(0.0, abs=1e-3)
+    assert frame["shift_px"]["tilt_1deg"] > 0.05
+    losses = {source: s["loss"] for source, s in frame["landscape"].items()}
+    for source, loss in losses.items():
+        assert loss == pytest.approx(losses["true"], rel=1e-4), source
+        assert frame["landscape"][source]["best_offset_deg"] == 0.0
+
+
+def test_diagnosis_sees_a_too_long_translation_in_its_length_only(val_batches):
+    result = plane_diagnosis(TruePoseModel(val_batches, scale=1.2), val_batches, [0, -1, 1], [0.0])
+    frame = result["frames"]["1"]
+    assert frame["rotation_error_deg"]["rms"] == pytest.approx([0, 0, 0], abs=1e-3)
+    assert frame["shift_px"]["translation"] > 0.1 and frame["shift_px"]["rotation"] == pytest.approx(0.0, abs=1e-3)
+    landscape = frame["landscape"]
+    assert landscape["direction"]["loss"] == pytest.approx(landscape["true"]["loss"], rel=1e-4)
+    assert landscape["length"]["loss"] == pytest.approx(landscape["predicted"]["loss"], rel=1e-4)
+    assert landscape["length"]["loss"][0] > landscape["true"]["loss"][0]
+
+
+def test_diagnosis_needs_ground_truth_poses_and_planes(val_batches):
+    batch = dict(val_batches[0])
+    batch["has_plane_gt"] = torch.zeros_like(batch["has_plane_gt"])
+    with pytest.raises(ValueError, match="needs GT poses and planes"):
+        plane_diagnosis(TruePoseModel([batch]), [batch], [0, -1, 1], [0.0])
+
+
+def kitti_like_drive(pitch_deg: np.ndarray, grade: float = 0.0, step: float = 1.0) -> np.ndarray:
+    """Camera-to-world poses (N, 4, 4) in KITTI's world (camera 0: x right, y down, z forward) driving
+    straight on with the camera pitched by pitch_deg about x and the road climbing by `grade` (dy/dz < 0)."""
+    n = len(pitch_deg)
+    T = np.tile(np.eye(4), (n, 1, 1))
+    for i, p in enumerate(np.radians(pitch_deg)):
+        c, s = math.cos(p), math.sin(p)
+        T[i, :3, :3] = [[1, 0, 0], [0, c, -s], [0, s, c]]
+        T[i, :3, 3] = [0.0, -grade * step * i, step * i]
+    return T
+
+
+def test_road_ahead_pitch_follows_the_camera_pitch_over_a_flat_road():
+    pitch = 0.8 * np.sin(np.arange(60) / 4.0)
+    T = kitti_like_drive(pitch)
+    # the road's upward normal (0, -1, 0) of KITTI's world, in each camera frame
+    normals = np.einsum("nji,j->ni", T[:, :3, :3], np.array([0.0, -1.0, 0.0]))
+    measured = road_ahead_pitch_deg(T, (5.0, 25.0))
+    expected = normal_tilts_deg(normals)[0]
+    finite = np.isfinite(measured)
+    assert finite[:30].all() and not finite[-5:].any()  # the last frames have no 25 m ahead
+    np.testing.assert_allclose(measured[finite], expected[finite], atol=1e-9)
+
+
+def test_road_ahead_pitch_of_a_climb_is_its_grade():
+    measured = road_ahead_pitch_deg(kitti_like_drive(np.zeros(40), grade=0.05), (5.0, 25.0))
+    # N = (0, -1, -0.05) normalised, so atan2(N_z, -N_y) = -atan(0.05)
+    assert np.nanmean(measured) == pytest.approx(-math.degrees(math.atan(0.05)), abs=1e-6)
+
+
+def test_trajectory_command_measures_kitti_ground_truth(tmp_path, capsys):
+    out = tmp_path / "pitch.json"
+    assert main(["trajectory", str(KITTI_GT / "04.txt"), "--out", str(out)]) == 0
+    result = json.loads(out.read_text())[str(KITTI_GT / "04.txt")]
+    # sequence 04: 271 frames, a straight 394 m road; the last 6 have no 25 m ahead
+    assert result["frames"] == 265
+    assert result["std_deg"] == pytest.approx(0.228, abs=0.002)
+    assert "road-ahead pitch" in capsys.readouterr().out
+
+
+def test_trajectory_command_names_a_bad_poses_file(tmp_path, capsys):
+    bad = tmp_path / "bad.txt"
+    bad.write_text("1 2 3\n")
+    with pytest.raises(SystemExit):
+        main(["trajectory", str(bad)])
+    assert "bad.txt" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["trajectory", str(tmp_path / "missing.txt")])
+    assert "missing.txt does not exist" in capsys.readouterr().err
+
+
+def test_diagnosis_reports_the_ground_cnns_offset_on_the_same_batches(val_batches):
+    result = plane_diagnosis(TruePoseModel(val_batches, pitch_offset_deg=0.7), val_batches, [0, -1, 1], [0.0])
+    assert result["ground"]["pitch"]["bias_deg"] == pytest.approx(0.7, abs=1e-4)
+    assert result["ground"]["pitch"]["error_std_deg"] == pytest.approx(0.0, abs=1e-4)
+    assert result["ground"]["frames"] == 4
