@@ -55,6 +55,8 @@ def test_mixed_pose_takes_one_part_of_the_error_and_the_rest_from_the_truth():
         assert torch.equal(mixed[:, :3, 3], gt[:, :3, 3])
     rotation = mixed_pose(pred, gt, "rotation")
     assert torch.allclose(rotation[:, :3, :3], pred[:, :3, :3]) and torch.equal(rotation[:, :3, 3], gt[:, :3, 3])
+    translation = mixed_pose(pred, gt, "translation")
+    assert torch.equal(translation[:, :3, :3], gt[:, :3, :3]) and torch.equal(translation[:, :3, 3], pred[:, :3, 3])
     direction, length = mixed_pose(pred, gt, "direction")[0, :3, 3], mixed_pose(pred, gt, "length")[0, :3, 3]
     t_gt, t_pred = gt[0, :3, 3], pred[0, :3, 3]
     assert direction.norm().item() == pytest.approx(t_gt.norm().item(), rel=1e-6)

@@ -20,15 +20,16 @@ import torch
 from kornia.geometry.conversions import axis_angle_to_rotation_matrix, rotation_matrix_to_axis_angle
 
 from ..atomic import atomic_write_text
-from ..geometry import TILTS, kitti_rows_to_matrices, plane_homography, tilt_normals
+from ..geometry import TILTS, plane_homography, tilt_normals
 from ..losses import homography_loss
 from .ground import ground_normal_errors
 from .homography import dense_homography_error
+from .odometry import read_pose_file, trajectory_distances
 
 # Where the ego-motion of a mixed pose comes from: the truth, the Pose-CNN, or the truth with one part of
-# the Pose-CNN's error put in (its whole rotation error, the error about one camera axis, its translation
-# direction at the true length, or its translation length along the true direction).
-POSE_SOURCES = ("true", "predicted", "rotation", "rotation_x", "rotation_y", "rotation_z", "direction", "length")
+# the Pose-CNN's error put in (its whole rotation, its rotation error about one camera axis, its whole
+# translation, its translation direction at the true length, or its translation length along the true direction).
+POSE_SOURCES = ("true", "predicted", "rotation", "rotation_x", "rotation_y", "rotation_z", "translation", "direction", "length")
 # Tilt offsets of the plane (degrees) scanned by default: the Ground-CNN's pitch biases seen so far are 0.5-2.7 deg.
 DEFAULT_OFFSETS_DEG = tuple(np.round(np.arange(-1.5, 2.51, 0.25), 2).tolist())
 # The stretch of road ahead whose slope stands for the plane a camera sees (metres along the path): KITTI's
@@ -69,6 +70,8 @@ def mixed_pose(pred_T: torch.Tensor, gt_T: torch.Tensor, source: str) -> torch.T
         only = torch.zeros_like(error)
         only[:, axis] = error[:, axis]
         T[:, :3, :3] = axis_angle_to_rotation_matrix(only) @ gt_T[:, :3, :3]
+    elif source == "translation":
+        T[:, :3, 3] = t_pred
     elif source == "direction":
         T[:, :3, 3] = t_pred / t_pred.norm(dim=1, keepdim=True).clamp_min(1e-9) * t_gt.norm(dim=1, keepdim=True)
     elif source == "length":
@@ -122,9 +125,9 @@ def _gain(pred: list[np.ndarray], gt: list[np.ndarray]) -> dict:
     slope, corr = [], []
     for a in range(p.shape[1]):
         var = g[:, a].var()
-        ok = var > 1e-12 and p[:, a].var() > 1e-12
-        slope.append(round(float(np.cov(p[:, a], g[:, a], bias=True)[0, 1] / var), 4) if var > 1e-12 else None)
-        corr.append(round(float(np.corrcoef(p[:, a], g[:, a])[0, 1]), 4) if ok else None)
+        moves = var > 1e-12
+        slope.append(round(float(np.cov(p[:, a], g[:, a], bias=True)[0, 1] / var), 4) if moves else None)
+        corr.append(round(float(np.corrcoef(p[:, a], g[:, a])[0, 1]), 4) if moves and p[:, a].var() > 1e-12 else None)
     return {"slope": slope, "corr": corr}
 
 
@@ -169,11 +172,8 @@ def plane_diagnosis(model, batches: Iterable[Mapping[str, torch.Tensor]], frame_
                 for key, T in (("rot_pred", pred_T), ("rot_gt", gt_T)):
                     a[key].append(np.degrees(rotation_matrix_to_axis_angle(T[:, :3, :3].double()).numpy()))
                 a["trans"].append((pred_T[:, :3, 3] - gt_T[:, :3, 3]).numpy())
-                for name, T in (("predicted", pred_T), ("rotation", mixed_pose(pred_T, gt_T, "rotation"))):
-                    a["shift"][name].append(homography_shift_px(K, T, plane, gt_T, plane, mask))
-                translation_only = gt_T.clone()
-                translation_only[:, :3, 3] = pred_T[:, :3, 3]
-                a["shift"]["translation"].append(homography_shift_px(K, translation_only, plane, gt_T, plane, mask))
+                for name in ("predicted", "rotation", "translation"):
+                    a["shift"][name].append(homography_shift_px(K, mixed_pose(pred_T, gt_T, name), plane, gt_T, plane, mask))
                 a["shift"]["tilt_1deg"].append(homography_shift_px(K, gt_T, tilted, gt_T, plane, mask))
                 for source in sources:
                     T = mixed_pose(pred_T, gt_T, source)
@@ -217,14 +217,14 @@ def road_ahead_pitch_deg(world_T_cam: np.ndarray, ahead_m: tuple[float, float] =
     if not 0 <= near < far:
         raise ValueError(f"ahead_m must be (near, far) with 0 <= near < far metres, got {ahead_m}")
     centres, R = T[:, :3, 3], T[:, :3, :3]
-    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(centres, axis=0), axis=1))])
+    arc = trajectory_distances(T)  # non-decreasing: each stretch ahead is one slice
+    first = np.maximum(np.searchsorted(arc, arc + near, side="left"), np.arange(len(T)) + 1)
+    last = np.searchsorted(arc, arc + far, side="right")
     out = np.full(len(T), np.nan)
     for i in range(len(T)):
-        ahead = (arc - arc[i] >= near) & (arc - arc[i] <= far)
-        ahead[: i + 1] = False
-        if ahead.sum() < 3:
+        if last[i] - first[i] < 3:
             continue
-        p = (centres[ahead] - centres[i]) @ R[i]  # R_i^T (c_j - c_i): the later centres in camera i
+        p = (centres[first[i]:last[i]] - centres[i]) @ R[i]  # R_i^T (c_j - c_i): the later centres in camera i
         slope = float((p[:, 1] * p[:, 2]).sum() / (p[:, 2] ** 2).sum())
         out[i] = math.degrees(math.atan(slope))
     return out
@@ -308,10 +308,9 @@ def main(argv: list[str] | None = None) -> int:
             if not path.is_file():
                 parser.error(f"poses file {path} does not exist")
             try:
-                rows = np.loadtxt(path, ndmin=2)
-                poses = kitti_rows_to_matrices(rows)
-            except ValueError as err:
-                parser.error(f"poses file {path}: {err}")
+                poses, _, _ = read_pose_file(path)
+            except ValueError as err:  # PoseFileError: names the file and line
+                parser.error(str(err))
             result[str(path)] = _spread(road_ahead_pitch_deg(poses, tuple(args.ahead)))
             print(f"{path}: road-ahead pitch {result[str(path)]}")
     if args.out is not None:
