@@ -1,8 +1,9 @@
 # @package _global_
-# The Monodepth2-equivalent ablation: no Ground-CNN, no homography loss, no height scale step.
+# The Monodepth2-equivalent ablation: no Ground-CNN, no homography or road depth-plane loss, no height scale step.
 model:
   ground_net: null
 loss:
   xi: 0.0
+  road_depth: 0.0
   scale_mode: none
 task_name: train_monodepth2

@@ -22,7 +22,9 @@ from roadsfm.losses import (
     homography_loss,
     identity_error,
     photometric_error,
+    ROUTINGS,
     reprojection_loss,
+    road_depth_loss,
     smoothness_loss,
 )
 from roadsfm.metrics import TrainingValidationMetrics
@@ -30,6 +32,7 @@ from roadsfm.visualize import log_images, validation_panels
 
 SCALE_MODES = ("height", "none")
 NONFINITE_POLICIES = ("raise", "skip")
+LOGGED_TERMS = ("photometric", "smoothness", "homography", "road_depth")
 
 
 @dataclass(frozen=True)
@@ -42,11 +45,22 @@ class LossSettings:
     alpha: float = 0.85
     scale_mode: str = "height"
     automask: bool = True
+    # The road depth-plane consistency E_r (losses.road_depth), not in the paper: 0 is the paper's E.
+    road_depth: float = 0.0
+    road_depth_routing: str = "both"  # both | plane | depth: which networks E_r trains
+    road_depth_ramp_steps: int = 0  # the weight rises linearly from 0 over this many optimizer steps
+    road_depth_max_m: float = 40.0  # road pixels whose plane-induced depth is beyond this are left out
 
     def __post_init__(self) -> None:
         if self.scale_mode not in SCALE_MODES:
             raise ValueError(f"loss.scale_mode must be one of {SCALE_MODES}, got {self.scale_mode!r}")
-        for name in ("mu", "smoothness", "xi"):
+        if self.road_depth_routing not in ROUTINGS:
+            raise ValueError(f"loss.road_depth_routing must be one of {ROUTINGS}, got {self.road_depth_routing!r}")
+        if not (isinstance(self.road_depth_ramp_steps, int) and self.road_depth_ramp_steps >= 0):
+            raise ValueError(f"loss.road_depth_ramp_steps must be an integer >= 0, got {self.road_depth_ramp_steps!r}")
+        if not (isinstance(self.road_depth_max_m, (int, float)) and self.road_depth_max_m > 0):
+            raise ValueError(f"loss.road_depth_max_m must be > 0 metres, got {self.road_depth_max_m!r}")
+        for name in ("mu", "smoothness", "xi", "road_depth"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 key = "lambda" if name == "smoothness" else name
@@ -121,10 +135,13 @@ class RoadSfMModule(L.LightningModule):
             raise ValueError(f"ground_warmup_steps must be an integer >= 0, got {ground_warmup_steps!r}")
         if not camera_height > 0:
             raise ValueError(f"camera_height must be > 0 metres, got {camera_height!r}")
-        if ground_net is None and (self.loss_settings.xi > 0 or self.loss_settings.scale_mode != "none"):
+        if ground_net is None and (
+            self.loss_settings.xi > 0 or self.loss_settings.road_depth > 0 or self.loss_settings.scale_mode != "none"
+        ):
             raise ValueError(
-                "without a Ground-CNN (model.ground_net=null) the homography loss and the height scale step are "
-                f"undefined: set loss.xi=0 and loss.scale_mode=none (got xi={self.loss_settings.xi}, "
+                "without a Ground-CNN (model.ground_net=null) the homography loss, the road depth-plane term and the "
+                "height scale step are undefined: set loss.xi=0, loss.road_depth=0 and loss.scale_mode=none (got "
+                f"xi={self.loss_settings.xi}, road_depth={self.loss_settings.road_depth}, "
                 f"scale_mode={self.loss_settings.scale_mode!r})"
             )
         self.depth_net = depth_net
@@ -273,7 +290,22 @@ class RoadSfMModule(L.LightningModule):
             else:
                 terms["homography"] = target.new_zeros(())
             terms["total"] = s.mu * terms["photometric"] + s.smoothness * terms["smoothness"] + s.xi * terms["homography"]
+            if self.ground_net is not None and s.road_depth > 0:
+                # the network's depth D with the Ground-CNN's h_t: the same residual as s D with h_c
+                terms["road_depth"] = road_depth_loss(
+                    out["raw_depth"][0], out["normal"], out["height"], inv_K, batch["road_mask"].float(),
+                    batch.get("road_mask_valid"), routing=s.road_depth_routing, max_plane_depth=s.road_depth_max_m,
+                ).loss
+                terms["total"] = terms["total"] + self.road_depth_weight * terms["road_depth"]
         return terms
+
+    @property
+    def road_depth_weight(self) -> float:
+        """The weight of E_r at this optimizer step: loss.road_depth, ramped up over road_depth_ramp_steps."""
+        s = self.loss_settings
+        if s.road_depth_ramp_steps == 0:
+            return s.road_depth
+        return s.road_depth * min(1.0, self.global_step / s.road_depth_ramp_steps)
 
     def _check_finite(self, terms: Mapping[str, torch.Tensor]) -> bool:
         bad = [name for name, value in terms.items() if not torch.isfinite(value).all()]
@@ -296,8 +328,9 @@ class RoadSfMModule(L.LightningModule):
             return None
         batch_size = batch["image"].shape[0]
         self.log("train/loss", terms["total"], prog_bar=True, batch_size=batch_size)
-        for name in ("photometric", "smoothness", "homography"):
-            self.log(f"train/loss/{name}", terms[name], batch_size=batch_size)
+        for name in LOGGED_TERMS:
+            if name in terms:
+                self.log(f"train/loss/{name}", terms[name], batch_size=batch_size)
         if "homography_pixels" in terms:
             self.log("train/homography_pixels", terms["homography_pixels"], batch_size=batch_size)
         if out["height"] is not None:
@@ -309,8 +342,9 @@ class RoadSfMModule(L.LightningModule):
         terms = self.compute_losses(batch, out)
         batch_size = batch["image"].shape[0]
         self.log("val/loss", terms["total"], prog_bar=True, batch_size=batch_size, sync_dist=True)
-        for name in ("photometric", "smoothness", "homography"):
-            self.log(f"val/loss/{name}", terms[name], batch_size=batch_size, sync_dist=True)
+        for name in LOGGED_TERMS:
+            if name in terms:
+                self.log(f"val/loss/{name}", terms[name], batch_size=batch_size, sync_dist=True)
         self.val_metrics.update(batch, out, self.frame_ids, self.camera_height)
         if batch_idx == 0 and self.current_epoch % max(self.log_images_every_n_epochs, 1) == 0:
             panels = validation_panels(batch, out)

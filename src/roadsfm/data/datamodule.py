@@ -7,6 +7,7 @@ Constructor arguments are plain values (paths, sizes, flags) so that Hydra confi
 from __future__ import annotations
 
 import json
+import logging
 import os
 from collections.abc import Sequence
 from pathlib import Path
@@ -21,6 +22,8 @@ from .masks import MaskRule, check_policy
 from .splits import read_split_file, split_file
 
 STAGES = ("train", "val", "test")
+
+log = logging.getLogger(__name__)
 
 
 class _FramesDataModule(L.LightningDataModule):
@@ -177,6 +180,33 @@ def is_world(path: str | os.PathLike) -> bool:
     return (path / "world.json").is_file() and (path / "odometry" / "sequences").is_dir()
 
 
+def check_generator_version(path: Path) -> int:
+    """The generator version of the world at `path` (world.json's `generator_version`; 1 when absent).
+
+    Every version's GT (depth, poses, planes_2.txt) is exact for its own images, so older worlds read as
+    before (version 1: a level camera at exactly the nominal height, which makes the calibrated prior
+    exact); a world from a newer generator than this code is refused rather than read wrongly.
+    """
+    from .synthetic.config import GENERATOR_VERSION
+
+    file = path / "world.json"
+    try:
+        version = json.loads(file.read_text()).get("generator_version", 1)
+    except (OSError, ValueError, AttributeError) as exc:
+        raise DatasetError(f"{file} is not a readable world description: {exc}") from exc
+    if not isinstance(version, int) or version < 1:
+        raise DatasetError(f"{file}: generator_version must be an integer >= 1, got {version!r}")
+    if version > GENERATOR_VERSION:
+        raise DatasetError(
+            f"{file} was written by a newer world generator (version {version}; this code knows up to "
+            f"{GENERATOR_VERSION}): update roadsfm or regenerate it with `python -m roadsfm.data.synthetic --out {path}`"
+        )
+    if version < GENERATOR_VERSION:
+        log.info("%s: a world of generator version %d (level camera, no mounting offset); its GT is read as before; "
+                 "regenerate it for the current road-plane model", path, version)
+    return version
+
+
 def _plain_overrides(world) -> dict:
     """WorldConfig overrides as plain Python (Hydra hands a DictConfig; WorldConfig wants tuples)."""
     if world is None:
@@ -231,6 +261,7 @@ class SyntheticDataModule(_FramesDataModule):
         if self.world_dir is not None:
             return self.world_dir
         if is_world(self.root):
+            check_generator_version(self.root)
             self.world_dir = self.root
         elif not self.generate:
             raise DatasetError(f"no synthetic world at {self.root} (no world.json / odometry/sequences) and "

@@ -9,6 +9,18 @@ from .config import WorldConfig, preset
 from .writer import generate_world
 
 
+# (flag, unit, help) of the plane model's options; the flag is the WorldConfig field with dashes.
+PLANE_FLAGS = (
+    ("mount-pitch-deg", "deg", "the camera's mounting pitch: mean pitch of the road normal, atan2(N_z, -N_y)"),
+    ("mount-roll-deg", "deg", "the camera's mounting roll: mean roll of the road normal, atan2(N_x, -N_y)"),
+    ("pitch-amplitude-deg", "deg", "road roughness: peak pitch of the body's oscillation"),
+    ("roll-amplitude-deg", "deg", "road roughness: peak roll of the body's oscillation"),
+    ("height-amplitude-m", "m", "road roughness: peak heave of the camera"),
+    ("pitch-per-accel-deg", "deg per m/s^2", "nose-down pitch under braking"),
+    ("roll-per-lateral-accel-deg", "deg per m/s^2", "outward roll in turns"),
+)
+
+
 def _split_counts(n: int, frames: int) -> dict:
     """N sequences of `frames` frames: the last one is test, the one before val, the rest train
     (two sequences: train and test, val reuses test; one: it serves every split)."""
@@ -31,6 +43,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--height", type=int, default=None, help="image height in pixels (>= 16)")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--camera-height", type=float, default=None, help="metres above the road (default 1.65)")
+    plane = p.add_argument_group("road plane in the camera frame (defaults: KITTI's, see METHOD.md)")
+    for flag, unit, what in PLANE_FLAGS:
+        plane.add_argument(f"--{flag}", type=float, default=None, help=f"{what} ({unit})")
     p.add_argument("--supersample", type=int, default=None, help="anti-aliasing samples per axis, 1..4 (default 2)")
     p.add_argument("--no-lidar", action="store_true", help="skip the velodyne scans")
     p.add_argument("--threads", type=int, default=None, help="torch threads a renderer (default 1)")
@@ -55,7 +70,9 @@ def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
         if frames < 3:
             parser.error(f"--frames must be >= 3, got {frames}")
         changes.update(_split_counts(n, frames))
-    for key in ("width", "height", "seed", "camera_height", "supersample", "threads", "workers"):
+    keys = ["width", "height", "seed", "camera_height", "supersample", "threads", "workers"]
+    keys += [flag.replace("-", "_") for flag, _, _ in PLANE_FLAGS]
+    for key in keys:
         value = getattr(args, key)
         if value is not None:
             changes[key] = value
@@ -67,7 +84,9 @@ def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
         return base.replace(**changes)
     except ValueError as err:
         # WorldConfig names the field; map it to the option a user typed.
-        msg = str(err).replace("camera_height", "--camera-height")
+        msg = str(err)
+        for key in ["camera_height"] + [flag.replace("-", "_") for flag, _, _ in PLANE_FLAGS]:
+            msg = msg.replace(key, "--" + key.replace("_", "-"))
         for key in ("width", "height", "supersample", "frames"):
             msg = msg.replace(f"{key} must", f"--{key} must")
         parser.error(msg)

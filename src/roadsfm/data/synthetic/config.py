@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -16,6 +17,16 @@ KITTI_FY_FACTOR = 1.92
 KITTI_CAMERA_HEIGHT = 1.65
 # KITTI records at 10 Hz.
 FRAME_RATE_HZ = 10.0
+# The road normal's mean pitch and roll in KITTI's rectified camera frame (road benchmark
+# Tr_cam_to_road over 239 calibration files; METHOD.md, "The road plane on KITTI").
+KITTI_MOUNT_PITCH_DEG = 0.07
+KITTI_MOUNT_ROLL_DEG = 0.87
+# What the generator writes; world.json records it. Version 1 (no field) had a level camera.
+GENERATOR_VERSION = 2
+# Bounds of the plane model's flags (a camera tilted further is no driving car's).
+MAX_MOUNT_DEG = 10.0
+MAX_AMPLITUDE_DEG = 5.0
+MAX_BODY_GAIN_DEG = 2.0
 
 
 @dataclass(frozen=True)
@@ -54,9 +65,20 @@ class WorldConfig:
     speed_min: float = 0.3  # m/frame while moving (KITTI at 10 Hz: about 3-15 m/s)
     speed_max: float = 1.5
     stops_per_km: float = 2.0
-    pitch_amplitude_deg: float = 1.2
+    # The road plane in the camera frame (trajectory.body_tilts_deg), in the tilts of
+    # evaluation.ground.normal_tilts_deg. The mounting is the car's, not the seed's: every world with
+    # these values is new roads under the same car. Defaults from KITTI's road benchmark
+    # (Tr_cam_to_road of 239 calibration files, METHOD.md): pitch +0.07 deg, roll +0.87 deg.
+    mount_pitch_deg: float = KITTI_MOUNT_PITCH_DEG
+    mount_roll_deg: float = KITTI_MOUNT_ROLL_DEG
+    # Road roughness: peaks of the body's oscillation (sd about 0.44 x the amplitude).
+    pitch_amplitude_deg: float = 1.6
     roll_amplitude_deg: float = 0.8
     height_amplitude_m: float = 0.03
+    # Body response: nose down under braking, outward roll in turns (a passenger car: about
+    # 2-4 deg/g of pitch and 4-7 deg/g of roll, g = 9.81 m/s^2).
+    pitch_per_accel_deg: float = 0.25  # deg per m/s^2 of longitudinal acceleration
+    roll_per_lateral_accel_deg: float = 0.5  # deg per m/s^2 of lateral acceleration
     moving_vehicles_per_km: float = 12.0
     max_render_distance: float = 160.0  # objects beyond this are culled; the ground goes on
     max_depth: float = 200.0  # depth PNG pixels beyond this are written as 0 (no depth)
@@ -77,6 +99,23 @@ class WorldConfig:
                 raise ValueError(f"lidar_splits holds train, val or test, got {split!r}")
         if self.supersample < 1 or self.supersample > 4:
             raise ValueError(f"supersample must be in 1..4, got {self.supersample}")
+        for key, bound in (("mount_pitch_deg", MAX_MOUNT_DEG), ("mount_roll_deg", MAX_MOUNT_DEG)):
+            value = getattr(self, key)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and abs(value) <= bound):
+                raise ValueError(f"{key} must be a finite angle within +-{bound} deg, got {value!r}")
+        for key, bound in (("pitch_amplitude_deg", MAX_AMPLITUDE_DEG), ("roll_amplitude_deg", MAX_AMPLITUDE_DEG),
+                           ("pitch_per_accel_deg", MAX_BODY_GAIN_DEG), ("roll_per_lateral_accel_deg", MAX_BODY_GAIN_DEG)):
+            value = getattr(self, key)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and 0.0 <= value <= bound):
+                raise ValueError(f"{key} must lie in [0, {bound}], got {value!r}")
+        if not (isinstance(self.height_amplitude_m, (int, float)) and self.height_amplitude_m >= 0):
+            raise ValueError(f"height_amplitude_m must be >= 0, got {self.height_amplitude_m!r}")
+        # The suspension's heave is clipped at 1.6 x its amplitude (trajectory._suspension).
+        if self.camera_height - 1.6 * self.height_amplitude_m <= 0.3:
+            raise ValueError(
+                f"height_amplitude_m={self.height_amplitude_m} with camera_height={self.camera_height} would put the "
+                "camera within 0.3 m of the road (or under it): lower height_amplitude_m or raise camera_height"
+            )
         if not 0 < self.speed_min <= self.speed_max:
             raise ValueError(f"need 0 < speed_min <= speed_max, got {self.speed_min}, {self.speed_max}")
         frames = self.all_frames
@@ -141,7 +180,7 @@ class WorldConfig:
 def preset(name: str) -> WorldConfig:
     """Named worlds.
 
-    - "default": 640x192, 6 training sequences of 200 frames, a validation sequence of 150 and a
+    - "default": 640x192, 10 training sequences of 120 frames, a validation sequence of 150 and a
       1000-frame test sequence whose path (907 m) exceeds 800 m, the longest KITTI odometry segment;
       2350 frames, a few minutes on 2 cores (docs/bench/synthetic.md).
     - "tiny": 160x64, three short sequences, for tests (seconds).
@@ -151,7 +190,7 @@ def preset(name: str) -> WorldConfig:
             name="default",
             width=640,
             height=192,
-            train_frames=(200,) * 6,
+            train_frames=(120,) * 10,  # ten roads rather than six longer ones: variety for new roads
             val_frames=(150,),
             test_frames=(1000,),  # 907 m: the KITTI odometry metric needs segments up to 800 m
             seed=2024,

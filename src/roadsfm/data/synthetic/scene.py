@@ -81,6 +81,12 @@ class Road:
         y = np.where(straight, self.y0[i] + u * np.sin(th0), self.y0[i] - (np.cos(th) - np.cos(th0)) / ks)
         return x, y, th
 
+    def curvature_at(self, s: np.ndarray) -> np.ndarray:
+        """Curvature (n,) in 1/m of the centreline at arc lengths s (n,); > 0 turning left."""
+        s = np.clip(np.asarray(s, dtype=np.float64), 0.0, self.total_length)
+        i = np.clip(np.searchsorted(self.s0, s, side="right") - 1, 0, len(self.s0) - 1)
+        return self.curvature[i]
+
     def point_at(self, s: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """World (x, y) and heading of road coordinates (s, d)."""
         x, y, th = self.pose_at(s)

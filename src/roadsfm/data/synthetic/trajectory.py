@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .config import FRAME_RATE_HZ
 from .scene import CAR_COLOURS, LANE_WIDTH, Objects, Road, _Builder, add_car
 
 START_MARGIN = 30.0  # m of road behind the first frame, so nothing starts at the road's end
@@ -62,30 +63,52 @@ class Trajectory:
     height: np.ndarray
 
 
-def _suspension(rng: np.random.Generator, n: int, amplitude: float, accel: np.ndarray | None = None, gain: float = 0.0) -> np.ndarray:
-    """A smooth oscillation (n,) with peaks near `amplitude`: three sinusoids of 0.4-2.5 s periods at 10 Hz."""
+def _suspension(rng: np.random.Generator, n: int, amplitude: float) -> np.ndarray:
+    """A smooth oscillation (n,) with peaks near `amplitude`: three sinusoids of 0.8-3 s periods at 10 Hz
+    (road roughness exciting the body modes of a car, about 1 Hz, and slower swells)."""
     f = np.arange(n)
     out = np.zeros(n)
     weights = np.array([0.5, 0.3, 0.2])
     for w in weights:
-        period = float(rng.uniform(8, 30))  # 0.8-3 s: the body modes of a car (about 1 Hz) and slower swells
+        period = float(rng.uniform(8, 30))
         out += w * np.sin(2 * math.pi * f / period + float(rng.uniform(0, 2 * math.pi)))
-    out *= amplitude
-    if accel is not None:
-        out += gain * accel
-    return np.clip(out, -1.6 * amplitude, 1.6 * amplitude)
+    return np.clip(out * amplitude, -1.6 * amplitude, 1.6 * amplitude)
+
+
+def body_tilts_deg(rng: np.random.Generator, step: np.ndarray, curvature: np.ndarray, cfg) -> tuple[np.ndarray, np.ndarray]:
+    """Pitch and roll (n,) in degrees of the road normal in the camera frame, in the convention of
+    evaluation.ground.normal_tilts_deg (pitch = atan2(N_z, -N_y), roll = atan2(N_x, -N_y)).
+
+    Each is the camera's mounting offset (a property of the car, the same for every seed) plus the
+    body's response to driving: braking pitches the nose down (the normal tilts backwards, pitch < 0),
+    a turn rolls the body outwards (a left turn, curvature > 0, lowers the right side: roll < 0), and
+    road roughness excites both. step (n,) m/frame, curvature (n,) 1/m of the path at each frame.
+    """
+    v = step * FRAME_RATE_HZ  # m/s; step[0] is 0 by convention (no frame before), not a standstill
+    if len(v) > 1:
+        v = np.concatenate([v[1:2], v[1:]])
+    accel = np.gradient(v) * FRAME_RATE_HZ  # m/s^2, > 0 speeding up
+    lateral = v * v * curvature  # m/s^2, > 0 to the left
+    pitch = cfg.mount_pitch_deg + _suspension(rng, len(step), cfg.pitch_amplitude_deg) + cfg.pitch_per_accel_deg * accel
+    roll = cfg.mount_roll_deg + _suspension(rng, len(step), cfg.roll_amplitude_deg) - cfg.roll_per_lateral_accel_deg * lateral
+    return pitch, roll
 
 
 def make_trajectory(road: Road, rng: np.random.Generator, n_frames: int, cfg) -> Trajectory:
-    """Drive the rightmost lane with a random speed profile; pitch dips when braking (suspension)."""
+    """Drive the rightmost lane with a random speed profile; the camera's mounting and the suspension
+    (braking, turning, roughness) tilt the road plane in the camera frame (body_tilts_deg)."""
     step = speed_profile(rng, n_frames, cfg.speed_min, cfg.speed_max, cfg.stops_per_km)
     s = START_MARGIN + np.cumsum(step)
     if s[-1] > road.total_length - 60.0:
         raise ValueError(f"road of {road.total_length:.0f} m too short for a {s[-1]:.0f} m drive")
     x, y, th = road.point_at(s, np.full(n_frames, road.ego_offset()))
-    accel = np.gradient(step)
-    pitch = np.radians(_suspension(rng, n_frames, cfg.pitch_amplitude_deg, accel, gain=-10.0))
-    roll = np.radians(_suspension(rng, n_frames, cfg.roll_amplitude_deg))
+    # The ego lane's curvature: the centreline's, on the circle of radius 1/k - d.
+    k = road.curvature_at(s)
+    k_lane = k / np.maximum(1.0 - k * road.ego_offset(), 1e-3)
+    pitch_deg, roll_deg = body_tilts_deg(rng, step, k_lane, cfg)
+    # The camera rotation world_R_cam = base R_x(a) R_z(b) gives the normal R^T e_z = (-sin b cos a,
+    # -cos b cos a, sin a): pitch a, roll -b.
+    pitch, roll = np.radians(pitch_deg), -np.radians(roll_deg)
     dh = _suspension(rng, n_frames, cfg.height_amplitude_m)
     T = np.zeros((n_frames, 4, 4))
     normals = np.zeros((n_frames, 3))

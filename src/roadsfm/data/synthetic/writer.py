@@ -18,7 +18,7 @@ import torch
 from tqdm import tqdm
 
 from . import lidar
-from .config import FRAME_RATE_HZ, WorldConfig
+from .config import FRAME_RATE_HZ, GENERATOR_VERSION, WorldConfig
 from .world import SequenceWorld
 
 COMPLETE_MARKER = "COMPLETE"  # written last; a world folder without it is incomplete
@@ -265,6 +265,7 @@ def generate_world(out_dir: str | os.PathLike, config: WorldConfig, progress: bo
             _write_splits(tmp, config, seqs)
             meta = {
                 "name": config.name,
+                "generator_version": GENERATOR_VERSION,
                 "config": config.to_dict(),
                 "hash": config.short_hash(),
                 "splits": seqs,
