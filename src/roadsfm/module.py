@@ -1,6 +1,7 @@
 """The LightningModule: owns the Depth-, Pose- and Ground-CNN and the optimizer, delegates losses.
 
-E = mu E_p + lambda E_s + xi E_h (METHOD.md). Networks may run under bf16 autocast;
+E = mu E_p + lambda E_s + xi E_h (METHOD.md) + road_depth E_r (losses.road_depth, this project's
+addition; 0 under loss=paper). Networks may run under bf16 autocast;
 geometry and losses always run in float32.
 """
 

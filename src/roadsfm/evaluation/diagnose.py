@@ -22,7 +22,7 @@ from kornia.geometry.conversions import axis_angle_to_rotation_matrix, rotation_
 from ..atomic import atomic_write_text
 from ..geometry import TILTS, plane_homography, tilt_normals
 from ..losses import homography_loss
-from .ground import ground_normal_errors
+from .ground import ground_normal_errors, normal_angle_deg, normal_tilts_deg
 from .homography import dense_homography_error
 from .odometry import read_pose_file, trajectory_distances
 
@@ -230,6 +230,53 @@ def road_ahead_pitch_deg(world_T_cam: np.ndarray, ahead_m: tuple[float, float] =
     return out
 
 
+def plane_statistics(normals: Sequence[np.ndarray], prior: Sequence[float] = (0.0, -1.0, 0.0)) -> dict:
+    """How far GT road normals (one (N_i, 3) array a sequence) lie from a fixed prior normal, and how
+    they tilt (evaluation.ground.normal_tilts_deg): the prior's mean angle error over all frames, mean
+    pitch and roll over all frames, and the per-sequence pitch and roll sd (median, min, max)."""
+    if not normals or any(np.ndim(n) != 2 or np.shape(n)[1] != 3 or len(n) == 0 for n in normals):
+        raise ValueError("normals must be a non-empty list of (N, 3) arrays, one a sequence")
+    prior = np.asarray(prior, dtype=np.float64)
+    tilts = [normal_tilts_deg(np.asarray(n, dtype=np.float64)) for n in normals]
+    pitch = np.concatenate([p for p, _ in tilts])
+    roll = np.concatenate([r for _, r in tilts])
+    errors = np.concatenate([normal_angle_deg(np.broadcast_to(prior, np.shape(n)), np.asarray(n)) for n in normals])
+
+    def per_sequence(values):
+        return {"median_deg": round(float(np.median(values)), 3), "min_deg": round(float(np.min(values)), 3),
+                "max_deg": round(float(np.max(values)), 3)}
+
+    return {
+        "sequences": len(normals), "frames": int(len(pitch)),
+        "prior_mean_error_deg": round(float(errors.mean()), 3),
+        "pitch_mean_deg": round(float(pitch.mean()), 3), "roll_mean_deg": round(float(roll.mean()), 3),
+        "pitch_sd_per_sequence": per_sequence([p.std() for p, _ in tilts]),
+        "roll_sd_per_sequence": per_sequence([r.std() for _, r in tilts]),
+    }
+
+
+def world_normals(world_dir: Path | None = None, preset_name: str | None = None, seed: int | None = None) -> list[np.ndarray]:
+    """GT road normals of each sequence: read from a written world's planes_2.txt files, or drawn from a
+    preset's trajectories (with another seed) without rendering a frame."""
+    if world_dir is not None:
+        files = sorted(Path(world_dir).glob("odometry/sequences/*/planes_2.txt"))
+        if not files:
+            raise FileNotFoundError(f"no odometry/sequences/*/planes_2.txt under {world_dir}: not a synthetic world")
+        out = []
+        for f in files:
+            table = np.loadtxt(f, ndmin=2)
+            if table.shape[1] != 4:
+                raise ValueError(f"{f}: expected 4 numbers a line (nx ny nz h), got {table.shape[1]}")
+            out.append(table[:, :3])
+        return out
+    from ..data.synthetic.config import preset
+    from ..data.synthetic.world import SequenceWorld
+
+    cfg = preset(preset_name or "default")
+    cfg = cfg.replace(width=16, height=16, **({} if seed is None else {"seed": seed}))  # size does not change a drive
+    return [SequenceWorld(cfg, i, n).trajectory.normal for i, n in enumerate(cfg.all_frames)]
+
+
 def _spread(values: np.ndarray) -> dict:
     v = values[np.isfinite(values)]
     if len(v) == 0:
@@ -274,8 +321,9 @@ def _format_plane(result: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """`python -m roadsfm.evaluation.diagnose plane CKPT [--batches N] [overrides]` or
-    `python -m roadsfm.evaluation.diagnose trajectory POSES.txt [...]`."""
+    """`python -m roadsfm.evaluation.diagnose plane CKPT [--batches N] [overrides]`,
+    `python -m roadsfm.evaluation.diagnose trajectory POSES.txt [...]` or
+    `python -m roadsfm.evaluation.diagnose world [WORLD_DIR | --preset P --seed S]`."""
     import argparse
 
     parser = argparse.ArgumentParser(prog="python -m roadsfm.evaluation.diagnose", description=__doc__,
@@ -296,8 +344,21 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("poses", nargs="+", type=Path, help="KITTI pose files (12 numbers a line)")
     t.add_argument("--ahead", type=float, nargs=2, default=list(ROAD_AHEAD_M), metavar=("NEAR", "FAR"))
     t.add_argument("--out", type=Path, help="also write the result as JSON here")
+    w = sub.add_parser("world", help="the GT road planes of a synthetic world against the calibrated prior")
+    w.add_argument("world_dir", nargs="?", type=Path, help="a written world (reads its planes_2.txt files)")
+    w.add_argument("--preset", default=None, help="instead: a preset's trajectories, not rendered (default: default)")
+    w.add_argument("--seed", type=int, default=None, help="with --preset: another seed (new roads, same car)")
+    w.add_argument("--out", type=Path, help="also write the result as JSON here")
     args = parser.parse_args(argv)
-    if args.command == "plane":
+    if args.command == "world":
+        if args.world_dir is not None and (args.preset or args.seed is not None):
+            parser.error("give a world folder or --preset/--seed, not both")
+        try:
+            result = plane_statistics(world_normals(args.world_dir, args.preset, args.seed))
+        except (OSError, ValueError) as err:
+            parser.error(str(err))
+        print(json.dumps(result, indent=2))
+    elif args.command == "plane":
         if args.batches < 1:
             parser.error(f"--batches must be at least 1, got {args.batches}")
         result = _run_plane(args, parser)
