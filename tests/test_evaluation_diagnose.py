@@ -201,3 +201,28 @@ def test_diagnosis_reports_the_ground_cnns_offset_on_the_same_batches(val_batche
     assert result["ground"]["pitch"]["bias_deg"] == pytest.approx(0.7, abs=1e-4)
     assert result["ground"]["pitch"]["error_std_deg"] == pytest.approx(0.0, abs=1e-4)
     assert result["ground"]["frames"] == 4
+
+
+def test_valley_under_the_true_pose_is_lowest_at_the_true_scale_and_plane_and_the_depth_term_steepens_it(val_batches):
+    from roadsfm.evaluation.diagnose import valley_landscape
+
+    result = valley_landscape(val_batches, (0, -1, 1), scales=(0.8, 1.0, 1.2), offsets_deg=(-1.0, 0.0, 1.0, 2.0),
+                              weights=(0.0, 0.1))
+    for rows in result["weights"].values():
+        at_one = rows[1]
+        assert at_one["scale"] == 1.0 and at_one["best_offset_deg"] == 0.0 and at_one["rise"] == 0.0
+    flat, tied = result["weights"]["0.0"], result["weights"]["0.1"]
+    # along the valley E_h alone rises little; with E_r the same scale error costs several times more
+    for i in (0, 2):
+        assert tied[i]["rise"] > 3 * flat[i]["rise"] > 0
+
+
+def test_valley_command_prints_and_writes_the_scan(tiny_world, tmp_path, capsys):
+    out = tmp_path / "valley.json"
+    overrides = [o for o in tiny_overrides(tiny_world)[:6] if not o.startswith("data.batch_size")]
+    assert main(["valley", *overrides, "--batches", "1", "--batch-size", "2", "--scales", "1.0", "1.1",
+                 "--offsets", "0", "1", "--weights", "0", "0.1", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "w = 0.1: k 1.00:" in printed
+    written = json.loads(out.read_text())
+    assert written["samples"] == 2 and set(written["weights"]) == {"0.0", "0.1"}

@@ -101,6 +101,61 @@ def tilt_landscape(target: torch.Tensor, source: torch.Tensor, K: torch.Tensor, 
     return torch.stack(losses)
 
 
+# Scales of depth and translation together along the scale/pitch valley, and the weights of E_r scanned.
+DEFAULT_VALLEY_SCALES = (0.8, 0.9, 1.0, 1.1, 1.2)
+DEFAULT_VALLEY_WEIGHTS = (0.0, 0.01, 0.1)
+
+
+def valley_landscape(batches: Iterable[Mapping[str, torch.Tensor]], frame_ids: Sequence[int],
+                     scales: Sequence[float] = DEFAULT_VALLEY_SCALES, offsets_deg: Sequence[float] = DEFAULT_OFFSETS_DEG,
+                     weights: Sequence[float] = DEFAULT_VALLEY_WEIGHTS, max_plane_depth: float = 30.0) -> dict:
+    """The scale/pitch valley of the road losses on GT batches, with and without the depth-plane term.
+
+    Depth and translation scaled together by k leave the photometric loss as it is, so k is free for
+    it; along the valley the homography loss xi E_h is nearly as low at k != 1 as at 1 once the plane
+    tilts. For each k this finds the pitch offset of the GT plane that minimises E_h + w E_r, where E_h
+    uses the GT pose with its translation x k and E_r (losses.road_depth) the GT depth x k, and reports
+    the minimum and where it lies, for each weight w. Batches need image, K, inv_K, road_mask, depth_gt,
+    pose_gt and plane_gt (the synthetic world's validation split).
+    """
+    from ..losses import road_depth_loss
+
+    e_h = np.zeros((len(scales), len(offsets_deg)))
+    e_r = np.zeros_like(e_h)
+    samples = 0
+    for batch in batches:
+        target = batch["image"][:, 0].float()
+        K, inv_K, plane = batch["K"].float(), batch["inv_K"].float(), batch["plane_gt"].float()
+        depth = batch["depth_gt"].float()
+        mask = batch["road_mask"].float()
+        samples += target.shape[0]
+        for i, k in enumerate(scales):
+            for j, offset in enumerate(offsets_deg):
+                normal = tilt_normals(plane[:, :3], offset, "pitch")
+                e_r[i, j] += float(road_depth_loss(k * depth.clamp(min=1e-3), normal, plane[:, 3], inv_K, mask * (depth > 0),
+                                                   max_plane_depth=max_plane_depth).loss) * target.shape[0]
+                for f in range(1, len(frame_ids)):
+                    T = batch["pose_gt"][:, f].float().clone()
+                    T[:, :3, 3] *= k
+                    H = plane_homography(K, T, normal, plane[:, 3])
+                    loss = homography_loss(target, batch["image"][:, f].float(), H, mask).loss
+                    e_h[i, j] += float(loss) * target.shape[0] / (len(frame_ids) - 1)
+    if samples == 0:
+        raise ValueError("no batches to scan")
+    e_h, e_r = e_h / samples, e_r / samples
+    out = {"samples": samples, "scales": list(scales), "offsets_deg": list(offsets_deg), "weights": {}}
+    for w in weights:
+        total = e_h + w * e_r
+        best = total.argmin(axis=1)
+        rows = [{"scale": k, "best_offset_deg": float(offsets_deg[b]), "min": round(float(total[i, b]), 6)}
+                for i, (k, b) in enumerate(zip(scales, best))]
+        at_one = min(r["min"] for r, k in zip(rows, scales) if abs(k - 1.0) < 1e-9) if 1.0 in scales else None
+        for r in rows:
+            r["rise"] = None if not at_one else round(r["min"] / at_one - 1.0, 4)
+        out["weights"][str(w)] = rows
+    return out
+
+
 def homography_shift_px(K: torch.Tensor, T_a: torch.Tensor, plane_a: torch.Tensor, T_b: torch.Tensor,
                         plane_b: torch.Tensor, road_mask: torch.Tensor, stride: int = 2) -> np.ndarray:
     """Per sample (B,): the mean distance in pixels between where two (pose, plane) hypotheses send the road
@@ -320,6 +375,18 @@ def _format_plane(result: dict) -> str:
     return "\n".join(lines)
 
 
+def _format_valley(result: dict) -> str:
+    lines = [f"{result['samples']} samples; for each scale k of depth and translation: min over the plane's pitch "
+             "offset of E_h + w E_r, where it lies, and its rise over k = 1"]
+    for weight, rows in result["weights"].items():
+        cells = []
+        for r in rows:
+            rise = "-" if r["rise"] is None else f"{100 * r['rise']:+.1f} %"
+            cells.append(f"k {r['scale']:.2f}: {r['min']:.5f} at {r['best_offset_deg']:+.2f} deg ({rise})")
+        lines.append(f"w = {weight}: " + "; ".join(cells))
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     """`python -m roadsfm.evaluation.diagnose plane CKPT [--batches N] [overrides]`,
     `python -m roadsfm.evaluation.diagnose trajectory POSES.txt [...]` or
@@ -344,6 +411,14 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("poses", nargs="+", type=Path, help="KITTI pose files (12 numbers a line)")
     t.add_argument("--ahead", type=float, nargs=2, default=list(ROAD_AHEAD_M), metavar=("NEAR", "FAR"))
     t.add_argument("--out", type=Path, help="also write the result as JSON here")
+    v = sub.add_parser("valley", help="the scale/pitch valley of E_h + w E_r on GT batches (no checkpoint)")
+    v.add_argument("overrides", nargs="*", help="train-config overrides for the data, e.g. experiment=quickstart")
+    v.add_argument("--batches", type=int, default=4)
+    v.add_argument("--batch-size", type=int, default=8)
+    v.add_argument("--scales", type=float, nargs="+", default=list(DEFAULT_VALLEY_SCALES))
+    v.add_argument("--offsets", type=float, nargs="+", default=list(DEFAULT_OFFSETS_DEG), help="pitch offsets, degrees")
+    v.add_argument("--weights", type=float, nargs="+", default=list(DEFAULT_VALLEY_WEIGHTS), help="weights w of E_r")
+    v.add_argument("--out", type=Path, help="also write the result as JSON here")
     w = sub.add_parser("world", help="the GT road planes of a synthetic world against the calibrated prior")
     w.add_argument("world_dir", nargs="?", type=Path, help="a written world (reads its planes_2.txt files)")
     w.add_argument("--preset", default=None, help="instead: a preset's trajectories, not rendered (default: default)")
@@ -358,6 +433,15 @@ def main(argv: list[str] | None = None) -> int:
         except (OSError, ValueError) as err:
             parser.error(str(err))
         print(json.dumps(result, indent=2))
+    elif args.command == "valley":
+        if args.batches < 1:
+            parser.error(f"--batches must be at least 1, got {args.batches}")
+        import itertools
+
+        datamodule = _datamodule(args.overrides, args.batch_size, "validate")
+        batches = itertools.islice(iter(datamodule.val_dataloader()), args.batches)
+        result = valley_landscape(batches, datamodule.frame_ids, args.scales, args.offsets, args.weights)
+        print(_format_valley(result))
     elif args.command == "plane":
         if args.batches < 1:
             parser.error(f"--batches must be at least 1, got {args.batches}")
@@ -379,8 +463,8 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _run_plane(args, parser) -> dict:
-    import itertools
+def _datamodule(overrides: Sequence[str], batch_size: int, stage: str):
+    """The training config's DataModule (set up for `stage`) under `overrides`, as @hydra.main would build it."""
     import os
 
     import hydra
@@ -389,20 +473,28 @@ def _run_plane(args, parser) -> dict:
     from omegaconf import open_dict
 
     from ..config import CONFIG_DIR, register_resolvers
-    from .runner import load_model
 
-    if not Path(args.ckpt).is_file():
-        parser.error(f"checkpoint {args.ckpt} does not exist")
-    model = load_model(args.ckpt)
     register_resolvers()
     with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
-        cfg = compose("train", overrides=[*args.overrides, f"data.batch_size={args.batch_size}"], return_hydra_config=True)
+        cfg = compose("train", overrides=[*overrides, f"data.batch_size={batch_size}"], return_hydra_config=True)
     with open_dict(cfg):  # what @hydra.main would set: paths resolve against the working directory
         cfg.hydra.runtime.cwd = os.getcwd()
         cfg.hydra.runtime.output_dir = os.getcwd()
     HydraConfig.instance().set_config(cfg)
     datamodule = hydra.utils.instantiate(cfg.data)
-    datamodule.setup("fit")
+    datamodule.setup(stage)
+    return datamodule
+
+
+def _run_plane(args, parser) -> dict:
+    import itertools
+
+    from .runner import load_model
+
+    if not Path(args.ckpt).is_file():
+        parser.error(f"checkpoint {args.ckpt} does not exist")
+    model = load_model(args.ckpt)
+    datamodule = _datamodule(args.overrides, args.batch_size, "fit")
     if list(datamodule.frame_ids) != list(model.frame_ids):
         parser.error(f"data frame_ids {list(datamodule.frame_ids)} differ from the checkpoint's {list(model.frame_ids)}")
     loader = datamodule.val_dataloader() if args.split == "val" else datamodule.train_dataloader()
