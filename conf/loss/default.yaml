@@ -9,6 +9,8 @@ alpha: 0.85
 scale_mode: height   # height: depth s * D with s = h_c / h_t in every loss; none: D as predicted
 automask: true
 road_depth: 0.1            # weight of E_r; 0 turns it off
-road_depth_routing: both   # both | plane (depth detached) | depth (plane detached): which networks E_r trains
+road_depth_routing: plane  # plane: the Ground-CNN (normal and h_t, hence the scale) follows the road's depth, the depth
+                           # stays the paper's (no pull towards a prior plane during the Ground-CNN's warm-up);
+                           # both | depth (plane detached) are the alternatives
 road_depth_ramp_steps: 0   # the weight rises linearly from 0 over this many optimizer steps
 road_depth_max_m: 30.0     # road pixels whose plane-induced depth is beyond this are left out (near the horizon)
