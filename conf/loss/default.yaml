@@ -8,7 +8,7 @@ xi: 0.1
 alpha: 0.85
 scale_mode: height   # height: depth s * D with s = h_c / h_t in every loss; none: D as predicted
 automask: true
-road_depth: 0.1            # weight of E_r; 0 turns it off
+road_depth: 0.03           # weight of E_r (0.3 x xi: the valley probe in BENCHMARKS.md); 0 turns it off
 road_depth_routing: plane  # plane: the Ground-CNN (normal and h_t, hence the scale) follows the road's depth, the depth
                            # stays the paper's (no pull towards a prior plane during the Ground-CNN's warm-up);
                            # both | depth (plane detached) are the alternatives
