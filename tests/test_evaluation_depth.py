@@ -1,5 +1,6 @@
-"""Depth metrics: the standard formulas on hand-computed values, the Eigen protocol (Garg crop, range,
-clamping, disparity resize, median / height scale) and per-image averaging in DepthMetrics."""
+"""The one depth scorer: the standard formulas on hand-computed values, the Eigen protocol as Monodepth2 runs
+it (disparity resize to the GT size, Garg crop, 1e-3..80 m, clamping, per-image median ratio / height scale),
+and training validation scoring an image exactly as evaluate.py does."""
 
 from __future__ import annotations
 
@@ -8,8 +9,8 @@ import pytest
 import torch
 
 from roadsfm.evaluation.depth import (
-    DepthMetrics,
     compute_depth_errors,
+    eigen_errors_by_mode,
     eigen_image_errors,
     evaluate_eigen_depth,
     garg_crop_mask,
@@ -96,48 +97,58 @@ def test_image_without_valid_gt_is_an_error_naming_it():
         evaluate_eigen_depth([np.ones((5, 5)), np.zeros((5, 5))], [np.ones((5, 5))] * 2, "median", crop=None)
 
 
-def _two_images():
-    # image 0: 100 pixels, abs_rel 0.5; image 1: 4 valid pixels, abs_rel 0: per-image mean 0.25, pooled ~0.48
-    gt = torch.full((2, 1, 10, 10), 10.0)
-    pred = torch.full((2, 1, 10, 10), 15.0)
-    gt[1] = 0.0
-    gt[1, 0, :2, :2] = 15.0
-    return gt, pred
+@pytest.mark.parametrize("pred_size, gt_size", [((24, 80), (75, 248)), ((75, 248), (24, 80))])
+def test_disparity_resize_samples_as_monodepth2s_cv2_inter_linear(pred_size, gt_size):
+    cv2 = pytest.importorskip("cv2")
+    rng = np.random.default_rng(3)
+    pred = rng.uniform(1.0, 80.0, pred_size)
+    ours = resize_prediction(pred, gt_size)
+    theirs = 1.0 / cv2.resize(1.0 / pred, gt_size[::-1], interpolation=cv2.INTER_LINEAR)
+    np.testing.assert_allclose(ours, theirs, rtol=1e-5)
 
 
-def test_depth_metric_averages_per_image_not_per_pixel():
-    gt, pred = _two_images()
-    metric = DepthMetrics(scale_mode="height")
-    metric.update(gt, pred)
-    out = metric.compute()
-    assert out["images"] == 2
-    assert float(out["abs_rel"]) == pytest.approx(0.25)
+def test_median_ratio_averages_the_two_middle_values_of_an_even_count():
+    gt = np.array([[2.0, 4.0, 6.0, 8.0]])  # median 5 (torch.median's lower middle would give 4)
+    _, ratio = eigen_image_errors(gt, np.ones((1, 4)), "median", crop=None)
+    assert ratio == pytest.approx(5.0)
 
 
-def test_depth_metric_median_mode_matches_the_eigen_function():
-    rng = np.random.default_rng(2)
-    gt = rng.uniform(2, 70, (3, 30, 40))
-    gt[:, :5] = 0
-    pred = gt * rng.uniform(0.5, 2.0, (3, 30, 40))
-    metric = DepthMetrics(scale_mode="median")
-    metric.update(torch.tensor(gt), torch.tensor(pred))
-    ref = evaluate_eigen_depth(list(gt), list(pred), "median", crop=None)
-    out = metric.compute()
-    for key in ("abs_rel", "rmse", "a1", "ratio_median", "ratio_std"):
-        assert float(out[key]) == pytest.approx(ref[key], rel=1e-9)
+def test_protocol_pinned_on_a_kitti_sized_image():
+    # 375x1242 GT, constant 20 m inside the Garg crop, 95 m (out of range) in a band of it, and a 5 m wall outside
+    # the crop that must be ignored; prediction at 640x192, 10 m everywhere except a far left quarter at 40 m.
+    gt = np.zeros((375, 1242))
+    gt[153:371, 44:1197] = 20.0
+    gt[153:160, 44:1197] = 95.0
+    gt[:100] = 5.0
+    pred = np.full((192, 640), 10.0)
+    pred[:, :160] = 40.0
+    errors, ratio = eigen_image_errors(gt, pred, "median")
+    up = resize_prediction(pred, (375, 1242))
+    valid = np.zeros((375, 1242), dtype=bool)
+    valid[160:371, 44:1197] = True
+    scaled = np.clip(up[valid] * (20.0 / np.median(up[valid])), 1e-3, 80.0)
+    assert ratio == pytest.approx(2.0)  # most valid pixels predict 10 m against 20 m
+    assert errors["abs_rel"] == pytest.approx(np.mean(np.abs(scaled - 20.0) / 20.0), rel=1e-9)
+    assert 0.5 < errors["abs_rel"] < 0.8  # the far quarter is 4x too far after scaling: about a quarter at 3.0
+    metric, _ = eigen_image_errors(gt, pred, "height")
+    assert metric["abs_rel"] == pytest.approx(np.mean(np.abs(np.clip(up[valid], 1e-3, 80) - 20.0) / 20.0), rel=1e-9)
 
 
-def test_depth_metric_states_merge_like_ddp_reduction():
-    gt, pred = _two_images()
-    a, b, both = DepthMetrics("median"), DepthMetrics("median"), DepthMetrics("median")
-    a.update(gt[:1], pred[:1])
-    b.update(gt[1:], pred[1:])
-    both.update(gt, pred)
-    a.merge_state(b)
-    merged, ref = a.compute(), both.compute()
-    assert all(float(merged[k]) == pytest.approx(float(ref[k])) for k in ref)
+def test_training_validation_scores_an_image_as_evaluate_does():
+    from roadsfm.metrics import TrainingValidationMetrics
 
-
-def test_depth_metric_shape_mismatch_names_the_arguments():
-    with pytest.raises(ValueError, match="gt and pred"):
-        DepthMetrics().update(torch.ones(1, 1, 4, 4), torch.ones(1, 1, 4, 5))
+    rng = np.random.default_rng(4)
+    gt = np.where(rng.random((2, 64, 160)) < 0.3, rng.uniform(2, 70, (2, 64, 160)), 0.0)
+    raw = torch.as_tensor(rng.uniform(0.5, 30, (2, 1, 32, 80)), dtype=torch.float32)
+    height = torch.tensor([1.5, 1.8])
+    batch = {"has_depth_gt": torch.tensor([True, True]), "depth_gt": torch.as_tensor(gt, dtype=torch.float32)[:, None]}
+    metric = TrainingValidationMetrics()
+    metric.update(batch, {"raw_depth": [raw], "height": height}, frame_ids=[0, -1], camera_height=1.65)
+    logged = metric.compute()
+    for mode in ("median", "height"):
+        per_image = [
+            eigen_errors_by_mode(gt[i].astype(np.float32), raw[i, 0].numpy(), (raw[i, 0] * 1.65 / height[i]).numpy())[mode][0]
+            for i in range(2)
+        ]
+        for key in ("abs_rel", "rmse", "a1"):
+            assert float(logged[f"depth/{mode}/{key}"]) == pytest.approx(np.mean([e[key] for e in per_image]), rel=1e-5)

@@ -1,6 +1,7 @@
 """Validation metrics computed during training where the dataset has ground truth.
 
-Depth errors (median and height scaling), ego-motion error, ground-normal error (and the mean
+Depth errors (median and height scaling, scored per image by evaluation.depth's Eigen-protocol scorer,
+the one evaluate.py uses), ego-motion error, ground-normal error (and the mean
 signed pitch / roll offset, which shows a plane drifting away from the truth) and the dense
 road-homography error, accumulated per image and reduced across processes.
 """
@@ -10,15 +11,12 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 
 import torch
-import torch.nn.functional as F
 from torchmetrics import Metric
 
-from roadsfm.evaluation.depth import MAX_DEPTH_M, MIN_DEPTH_M, compute_depth_errors
+from roadsfm.evaluation.depth import DEPTH_METRICS, eigen_errors_by_mode
 from roadsfm.evaluation.ground import normal_angle_deg, normal_tilts_deg
 from roadsfm.evaluation.homography import dense_homography_error
 from roadsfm.geometry import plane_homography, rotation_angle
-
-DEPTH_KEYS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
 
 
 class TrainingValidationMetrics(Metric):
@@ -29,7 +27,7 @@ class TrainingValidationMetrics(Metric):
     def __init__(self) -> None:
         super().__init__()
         for mode in ("median", "height"):
-            for key in DEPTH_KEYS:
+            for key in DEPTH_METRICS:
                 self.add_state(f"depth_{mode}_{key}", torch.zeros((), dtype=torch.float64), dist_reduce_fx="sum")
             self.add_state(f"depth_{mode}_count", torch.zeros((), dtype=torch.float64), dist_reduce_fx="sum")
         for name in ("pose_t", "pose_r", "normal", "pitch_bias", "roll_bias", "homography"):
@@ -42,9 +40,8 @@ class TrainingValidationMetrics(Metric):
         setattr(self, f"{name}_sum", getattr(self, f"{name}_sum") + values.sum())
         setattr(self, f"{name}_count", getattr(self, f"{name}_count") + values.numel())
 
-    def _add_depth(self, mode: str, gt: torch.Tensor, pred: torch.Tensor) -> None:
-        errors = compute_depth_errors(gt, pred)
-        for key in DEPTH_KEYS:
+    def _add_depth(self, mode: str, errors: Mapping[str, float]) -> None:
+        for key in DEPTH_METRICS:
             name = f"depth_{mode}_{key}"
             setattr(self, name, getattr(self, name) + float(errors[key]))
         setattr(self, f"depth_{mode}_count", getattr(self, f"depth_{mode}_count") + 1)
@@ -55,21 +52,18 @@ class TrainingValidationMetrics(Metric):
         has = lambda key: key in batch and bool(torch.as_tensor(batch[key]).any())  # noqa: E731
         height = out.get("height")
         if has("has_depth_gt"):
-            raw = out["raw_depth"][0].float()
+            raw = out["raw_depth"][0].detach().float().cpu()
             for i in torch.nonzero(batch["has_depth_gt"].flatten()).flatten().tolist():
-                gt = batch["depth_gt"][i, 0].float()
-                pred = raw[i, 0]
-                if pred.shape != gt.shape:
-                    pred = F.interpolate(pred[None, None], size=gt.shape, mode="bilinear", align_corners=False)[0, 0]
-                valid = (gt > MIN_DEPTH_M) & (gt < MAX_DEPTH_M)
-                if valid.sum() < 10:
+                metric = None if height is None else raw[i, 0] * (camera_height / float(height[i]))
+                try:
+                    scores = eigen_errors_by_mode(
+                        batch["depth_gt"][i, 0].float().cpu().numpy(), raw[i, 0].numpy(),
+                        None if metric is None else metric.numpy(),
+                    )
+                except ValueError:  # no GT pixel inside the crop and range: the image is left out, as in evaluate.py
                     continue
-                g, p = gt[valid], pred[valid]
-                ratio = torch.median(g) / torch.median(p)
-                self._add_depth("median", g, (p * ratio).clamp(MIN_DEPTH_M, MAX_DEPTH_M))
-                if height is not None:
-                    metric = p * (camera_height / height[i])
-                    self._add_depth("height", g, metric.clamp(MIN_DEPTH_M, MAX_DEPTH_M))
+                for mode, (errors, _) in scores.items():
+                    self._add_depth(mode, errors)
         if has("has_pose_gt"):
             sel = batch["has_pose_gt"].flatten().bool()
             gt_T = batch["pose_gt"][sel, 1:].double()
@@ -103,7 +97,7 @@ class TrainingValidationMetrics(Metric):
         for mode in ("median", "height"):
             count = getattr(self, f"depth_{mode}_count")
             if count > 0:
-                for key in DEPTH_KEYS:
+                for key in DEPTH_METRICS:
                     result[f"depth/{mode}/{key}"] = (getattr(self, f"depth_{mode}_{key}") / count).float()
         names = {"pose_t": "pose/t_err_m", "pose_r": "pose/r_err_deg", "normal": "ground/normal_err_deg",
                  "pitch_bias": "ground/pitch_bias_deg", "roll_bias": "ground/roll_bias_deg", "homography": "homography/grid_err_px"}

@@ -1,40 +1,35 @@
 """Evaluation: depth (Eigen), visual odometry (KITTI devkit), road homography, ground normal; the OpenCV
-baselines (ORB / SIFT + RANSAC, ORB-VO); homography validation pairs; tables and figures; metrics.json."""
+baselines (ORB / SIFT + RANSAC, ORB-VO); homography validation pairs; tables and figures; metrics.json.
 
-from .baselines import HomographyEstimate, OrbVisualOdometry, OrbVOResult, estimate_road_homography, match_features
-from .depth import (
-    GARG_CROP,
-    MAX_DEPTH_M,
-    MIN_DEPTH_M,
-    DepthMetrics,
-    compute_depth_errors,
-    eigen_image_errors,
-    evaluate_eigen_depth,
-    garg_crop_mask,
-    resize_prediction,
-)
-from .ground import fit_plane_ransac, ground_normal_errors, normal_angle_deg, plane_from_calibration, plane_from_depth
-from .homography import apply_homography, dense_homography_error, reprojection_error, reprojection_errors, summarise_pair_errors
-from .metrics_io import get_metric, read_metrics_json, set_metric, write_metrics_json
-from .odometry import (
-    PoseFileError,
-    align_trajectory,
-    chain_relative_poses,
-    kitti_odometry_errors,
-    read_pose_file,
-    umeyama_alignment,
-    write_pose_file,
-)
-from .pairs import HomographyPair, build_homography_pairs, is_evenly_spread, load_pairs, save_pairs, score_on_pairs
+Names are imported lazily, as in roadsfm.data, so that the LightningModule's validation metrics can use the
+depth scorer without pulling in OpenCV, matplotlib or the KITTI readers.
+"""
 
-__all__ = [
-    "GARG_CROP", "MAX_DEPTH_M", "MIN_DEPTH_M", "DepthMetrics", "HomographyEstimate", "HomographyPair",
-    "OrbVOResult", "OrbVisualOdometry", "PoseFileError", "align_trajectory", "apply_homography",
-    "build_homography_pairs", "chain_relative_poses", "compute_depth_errors", "dense_homography_error",
-    "eigen_image_errors", "estimate_road_homography", "evaluate_eigen_depth", "fit_plane_ransac",
-    "garg_crop_mask", "get_metric", "ground_normal_errors", "is_evenly_spread", "kitti_odometry_errors",
-    "load_pairs", "match_features", "normal_angle_deg", "plane_from_calibration", "plane_from_depth",
-    "read_metrics_json", "read_pose_file", "reprojection_error", "reprojection_errors", "resize_prediction",
-    "save_pairs", "score_on_pairs", "set_metric", "summarise_pair_errors", "umeyama_alignment", "write_metrics_json",
-    "write_pose_file",
-]
+from importlib import import_module
+
+_EXPORTS = {
+    "HomographyEstimate": "baselines", "OrbVisualOdometry": "baselines", "OrbVOResult": "baselines",
+    "estimate_road_homography": "baselines", "match_features": "baselines",
+    "GARG_CROP": "depth", "MAX_DEPTH_M": "depth", "MIN_DEPTH_M": "depth", "compute_depth_errors": "depth",
+    "eigen_errors_by_mode": "depth", "eigen_image_errors": "depth", "evaluate_eigen_depth": "depth",
+    "garg_crop_mask": "depth", "resize_prediction": "depth",
+    "fit_plane_ransac": "ground", "ground_normal_errors": "ground", "normal_angle_deg": "ground",
+    "plane_from_calibration": "ground", "plane_from_depth": "ground",
+    "apply_homography": "homography", "dense_homography_error": "homography", "reprojection_error": "homography",
+    "reprojection_errors": "homography", "summarise_pair_errors": "homography",
+    "get_metric": "metrics_io", "read_metrics_json": "metrics_io", "set_metric": "metrics_io",
+    "write_metrics_json": "metrics_io",
+    "PoseFileError": "odometry", "align_trajectory": "odometry", "chain_relative_poses": "odometry",
+    "kitti_odometry_errors": "odometry", "read_pose_file": "odometry", "umeyama_alignment": "odometry",
+    "write_pose_file": "odometry",
+    "HomographyPair": "pairs", "build_homography_pairs": "pairs", "is_evenly_spread": "pairs", "load_pairs": "pairs",
+    "save_pairs": "pairs", "score_on_pairs": "pairs",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(import_module(f".{_EXPORTS[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

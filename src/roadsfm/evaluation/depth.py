@@ -1,14 +1,15 @@
-"""Depth metrics: the standard error measures, the Eigen-split protocol (Garg crop, 1e-3..80 m, clamping,
-`median` or `height` scale) and a torchmetrics Metric that averages them per image as that protocol does."""
+"""The one depth scorer: the standard error measures under the Eigen-split protocol (Monodepth2's: prediction
+resized to the GT size as disparity, Garg crop, 1e-3..80 m, clamping, per-image `median` ratio or the metric
+`height` scale), averaged over images. Training validation (`val/depth/*`), evaluate.py and every other
+depth figure of the project go through `eigen_image_errors`."""
 
 from __future__ import annotations
 
 from typing import Iterable
 
-import cv2
 import numpy as np
 import torch
-from torchmetrics import Metric
+import torch.nn.functional as F
 
 # Garg et al. (ECCV 2016) crop as fractions of the GT image (top, bottom, left, right), Monodepth2's values.
 GARG_CROP = (0.40810811, 0.99189189, 0.03594771, 0.96405229)
@@ -70,8 +71,9 @@ def garg_crop_mask(height: int, width: int, crop=GARG_CROP) -> np.ndarray:
 def resize_prediction(pred_depth: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     """Predicted depth (h, w) resized to the GT size (H, W).
 
-    The *disparity* 1/depth is resized bilinearly (cv2.INTER_LINEAR, pixel-edge aligned as in docs/DESIGN.md),
-    as Monodepth2 resizes its disparity output: interpolating disparity keeps far pixels far at object edges.
+    The *disparity* 1/depth is resized bilinearly, pixel-edge aligned (align_corners=False, docs/DESIGN.md; the
+    same sampling as Monodepth2's cv2.resize with INTER_LINEAR, without antialiasing when shrinking):
+    interpolating disparity keeps far pixels far at object edges.
     """
     pred_depth = np.asarray(pred_depth, dtype=np.float64)
     if pred_depth.ndim != 2:
@@ -79,8 +81,9 @@ def resize_prediction(pred_depth: np.ndarray, size: tuple[int, int]) -> np.ndarr
     h, w = size
     if pred_depth.shape == (h, w):
         return pred_depth
-    disp = 1.0 / np.maximum(pred_depth, 1e-12)
-    return 1.0 / np.maximum(cv2.resize(disp, (w, h), interpolation=cv2.INTER_LINEAR), 1e-12)
+    disp = torch.from_numpy(1.0 / np.maximum(pred_depth, 1e-12))[None, None]
+    disp = F.interpolate(disp, size=(h, w), mode="bilinear", align_corners=False, antialias=False)[0, 0].numpy()
+    return 1.0 / np.maximum(disp, 1e-12)
 
 
 def eigen_image_errors(gt_depth: np.ndarray, pred_depth: np.ndarray, scale_mode: str = "median",
@@ -114,6 +117,24 @@ def eigen_image_errors(gt_depth: np.ndarray, pred_depth: np.ndarray, scale_mode:
     return compute_depth_errors(gt_v, pred_v), ratio
 
 
+def eigen_errors_by_mode(gt_depth: np.ndarray, raw_depth: np.ndarray,
+                         metric_depth: np.ndarray | None = None) -> dict[str, tuple[dict, float]]:
+    """One image scored in the project's two scale modes, as evaluate.py and training validation report them.
+
+    Args:
+        gt_depth: (H, W) GT depth in metres, 0 = no measurement.
+        raw_depth: (h, w) the Depth-CNN's depth D, scored under `median` scaling.
+        metric_depth: (h, w) the metric depth D h_c / h_t from the predicted camera height, scored as is
+            (`height`); None (no Ground-CNN) leaves that mode out.
+
+    Returns {mode: (errors, ratio)}. Raises ValueError when the image has no valid GT pixel.
+    """
+    scores = {"median": eigen_image_errors(gt_depth, raw_depth, "median")}
+    if metric_depth is not None:
+        scores["height"] = eigen_image_errors(gt_depth, metric_depth, "height")
+    return scores
+
+
 def evaluate_eigen_depth(gt_depths: Iterable[np.ndarray], pred_depths: Iterable[np.ndarray], scale_mode: str = "median",
                          crop=GARG_CROP) -> dict:
     """The Eigen protocol over a test set: per-image errors averaged over images.
@@ -142,66 +163,3 @@ def summarise_image_errors(rows, ratios) -> dict:
     out = {m: float(v) for m, v in zip(DEPTH_METRICS, mean)}
     out.update(images=len(rows), ratio_median=float(np.median(ratios)), ratio_std=float(np.std(ratios)))
     return out
-
-
-class DepthMetrics(Metric):
-    """Eigen-style depth metrics accumulated per image: each image's errors are summed and the result is
-    the sum over images / the number of images (also across DDP processes: states reduce by sum / cat).
-
-    update(gt, pred, mask=None): gt, pred (B, 1, H, W) or (B, H, W) depths in metres at the same size
-    (resize predictions first); mask optional bool of the same shape (e.g. a Garg crop). Pixels count where
-    min_depth < gt < max_depth and mask. Predictions are scaled per image (scale_mode "median") or not
-    ("height" / "none"), then clamped to [min_depth, max_depth]. Images without a valid pixel are skipped.
-    compute() -> {abs_rel, ..., a3, images, ratio_median, ratio_std} as tensors.
-    """
-
-    full_state_update = False
-    higher_is_better = False
-
-    def __init__(self, scale_mode: str = "median", min_depth: float = MIN_DEPTH_M, max_depth: float = MAX_DEPTH_M, **kwargs):
-        super().__init__(**kwargs)
-        if scale_mode not in SCALE_MODES:
-            raise ValueError(f"scale_mode must be one of {SCALE_MODES}, got {scale_mode!r}")
-        self.scale_mode, self.min_depth, self.max_depth = scale_mode, min_depth, max_depth
-        for name in DEPTH_METRICS:
-            self.add_state(name, default=torch.tensor(0.0, dtype=torch.float64), dist_reduce_fx="sum")
-        self.add_state("images", default=torch.tensor(0, dtype=torch.int64), dist_reduce_fx="sum")
-        self.add_state("ratios", default=[], dist_reduce_fx="cat")
-
-    def update(self, gt: torch.Tensor, pred: torch.Tensor, mask: torch.Tensor | None = None) -> None:
-        if gt.dim() == 4:
-            if gt.shape[1] != 1:
-                raise ValueError(f"gt must be (B, 1, H, W) or (B, H, W), got {tuple(gt.shape)}")
-            gt = gt[:, 0]
-        if pred.dim() == 4:
-            pred = pred[:, 0]
-        if gt.dim() != 3 or pred.shape != gt.shape:
-            raise ValueError(f"gt and pred must be (B, 1, H, W) or (B, H, W) of equal shape, got {tuple(gt.shape)}, {tuple(pred.shape)}")
-        if mask is not None:
-            mask = mask[:, 0] if mask.dim() == 4 else mask
-            if mask.shape != gt.shape:
-                raise ValueError(f"mask must have the shape of gt {tuple(gt.shape)}, got {tuple(mask.shape)}")
-        gt, pred = gt.detach().double(), pred.detach().double()
-        valid = (gt > self.min_depth) & (gt < self.max_depth)
-        if mask is not None:
-            valid &= mask.bool()
-        for b in range(gt.shape[0]):
-            if not bool(valid[b].any()):
-                continue
-            g, p = gt[b][valid[b]], pred[b][valid[b]]
-            # quantile(0.5) averages the two middle values as np.median does (torch.median takes the lower one)
-            ratio = torch.quantile(g, 0.5) / torch.quantile(p, 0.5) if self.scale_mode == "median" else torch.ones((), dtype=g.dtype, device=g.device)
-            p = torch.clamp(p * ratio, self.min_depth, self.max_depth)
-            for name, value in _errors_torch(g, p).items():
-                setattr(self, name, getattr(self, name) + value)
-            self.images += 1
-            self.ratios.append(ratio.reshape(1))
-
-    def compute(self) -> dict[str, torch.Tensor]:
-        n = self.images.clamp(min=1).double()
-        out = {name: getattr(self, name) / n for name in DEPTH_METRICS}
-        ratios = self.ratios
-        if isinstance(ratios, list):
-            ratios = torch.cat(ratios) if ratios else torch.ones(1, dtype=torch.float64)
-        out.update(images=self.images, ratio_median=torch.quantile(ratios, 0.5), ratio_std=ratios.std(unbiased=False))
-        return out

@@ -11,7 +11,6 @@ import os
 import numpy as np
 import torch
 
-from ..data.kitti.calib import read_frame_calib
 from ..geometry import backproject, invert_intrinsics, tilt_normals
 
 # The paper (Sec. 4): frames whose RANSAC road plane has an inlier ratio below 0.6 are not planar enough.
@@ -152,4 +151,6 @@ def plane_from_depth(depth: np.ndarray, road_mask: np.ndarray, K: np.ndarray, mi
 def plane_from_calibration(calib_path: str | os.PathLike) -> tuple[np.ndarray, float]:
     """GT road plane (N (3,), h) in the rectified camera frame from a KITTI road-benchmark calib file's
     Tr_cam_to_road (data.kitti.calib.FrameCalib.road_plane)."""
+    from ..data.kitti.calib import read_frame_calib  # KITTI's reader only where a calibration file is read
+
     return read_frame_calib(calib_path).road_plane()

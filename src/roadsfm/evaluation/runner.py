@@ -29,7 +29,7 @@ from roadsfm.geometry import plane_homography, resize_intrinsics
 
 from . import report
 from .baselines import OrbVisualOdometry, estimate_road_homography
-from .depth import DEPTH_METRICS, eigen_image_errors, summarise_image_errors
+from .depth import DEPTH_METRICS, eigen_errors_by_mode, summarise_image_errors
 from .ground import ground_normal_errors, plane_from_depth
 from .homography import dense_homography_error
 from roadsfm.atomic import atomic_write_text
@@ -143,16 +143,14 @@ def _score_depth(store: dict, gt: np.ndarray, out: dict, k: int, skip_empty: boo
 
     skip_empty: leave out an image with no valid GT pixel in the crop instead of raising.
     """
-    modes = {"median": out["raw_depth"][k, 0]}
-    if out["height"] is not None:
-        modes["height"] = out["depth"][k, 0]
-    for mode, depth in modes.items():
-        try:
-            errors, ratio = eigen_image_errors(gt, depth.float().numpy(), scale_mode=mode)
-        except ValueError:
-            if skip_empty:
-                continue
-            raise
+    metric = out["depth"][k, 0].float().numpy() if out["height"] is not None else None
+    try:
+        scores = eigen_errors_by_mode(gt, out["raw_depth"][k, 0].float().numpy(), metric)
+    except ValueError:
+        if skip_empty:
+            return
+        raise
+    for mode, (errors, ratio) in scores.items():
         store[mode][0].append([errors[m] for m in DEPTH_METRICS])
         store[mode][1].append(ratio)
 
