@@ -1,4 +1,4 @@
-"""Training through the real configs: fast_dev_run, resume, DDP, sweeps, wandb offline, bad configs."""
+"""Training through the real configs: fast_dev_run, resume, DDP, sweeps, wandb offline (bad input: test_faults.py)."""
 
 from __future__ import annotations
 
@@ -11,8 +11,6 @@ import pytest
 import torch
 from train_helpers import REPO, WeightChanges, compose_config, tiny_overrides
 
-from roadsfm.bench import make_batch
-from roadsfm.checkpoint import AtomicCheckpointIO
 from roadsfm.training import build_model, train
 
 
@@ -112,67 +110,6 @@ def test_wandb_offline_writes_a_run_without_account(tiny_world, tmp_path, monkey
     train(cfg)
     runs = list((tmp_path / "wandb").glob("offline-run-*"))
     assert len(runs) == 1 and any(runs[0].glob("*.wandb"))
-
-
-@pytest.mark.parametrize(
-    ("override", "message"),
-    [("loss.scale_mode=metric", "loss.scale_mode must be one of"), ("loss.xi=-0.1", "loss.xi must be a finite number >= 0")],
-)
-def test_bad_loss_config_is_a_clear_error(tiny_world, tmp_path, override, message):
-    cfg = compose_config("train", tiny_overrides(tiny_world) + [override], tmp_path)
-    with pytest.raises(Exception, match=message):
-        build_model(cfg)
-
-
-def test_missing_data_root_is_a_clear_error(tmp_path):
-    missing = tmp_path / "no_such_world"
-    cfg = compose_config("train", tiny_overrides(missing) + ["data.generate=false"], tmp_path)
-    with pytest.raises(Exception, match="no_such_world"):
-        train(cfg)
-
-
-def test_checkpoint_of_another_model_is_a_clear_error(tiny_world, tmp_path):
-    ablation = compose_config("train", tiny_overrides(tiny_world) + ["experiment=monodepth2"], tmp_path / "md2")
-    model = build_model(ablation)
-    ckpt = tmp_path / "md2.ckpt"
-    torch.save({"state_dict": model.state_dict(), "epoch": 0, "global_step": 0}, ckpt)
-    cfg = compose_config("train", tiny_overrides(tiny_world) + [f"ckpt_path={ckpt}"], tmp_path / "ours")
-    with pytest.raises(ValueError, match=r"does not match the configured model: .*missing.*ground_net"):
-        train(cfg)
-
-
-def test_nonfinite_loss_stops_naming_step_and_term(tiny_world, tmp_path):
-    cfg = compose_config("train", tiny_overrides(tiny_world), tmp_path)
-    model = build_model(cfg)
-    batch = make_batch(2, 64, 160)
-    batch["image"][:, 1] = float("nan")
-    with pytest.raises(FloatingPointError, match=r"global step 0 .*photometric = nan"):
-        model.training_step(batch, 0)
-
-
-def test_nonfinite_loss_skips_batch_when_configured(tiny_world, tmp_path):
-    cfg = compose_config("train", tiny_overrides(tiny_world) + ["model.nonfinite=skip"], tmp_path)
-    model = build_model(cfg)
-    batch = make_batch(2, 64, 160)
-    batch["image"][:, 1] = float("nan")
-    assert model.training_step(batch, 0) is None
-
-
-def test_checkpoint_write_is_atomic(tmp_path, monkeypatch):
-    path = tmp_path / "last.ckpt"
-    io = AtomicCheckpointIO()
-    io.save_checkpoint({"state_dict": {"w": torch.ones(3)}}, path)
-
-    def broken_save(obj, f, *args, **kwargs):
-        f.write(b"half a checkpoint")
-        raise OSError("disk full")
-
-    monkeypatch.setattr(torch, "save", broken_save)
-    with pytest.raises(OSError, match="disk full"):
-        io.save_checkpoint({"state_dict": {"w": torch.zeros(3)}}, path)
-    monkeypatch.undo()
-    assert torch.equal(torch.load(path, weights_only=False)["state_dict"]["w"], torch.ones(3))
-    assert [p.name for p in tmp_path.iterdir()] == ["last.ckpt"]
 
 
 def test_paper_kitti_experiment_has_the_papers_settings(tmp_path):

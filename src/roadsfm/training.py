@@ -7,9 +7,10 @@ from pathlib import Path
 
 import hydra
 import lightning as L
+from lightning.pytorch.utilities.exceptions import SIGTERMException
 from omegaconf import DictConfig, OmegaConf
 
-from roadsfm.checkpoint import check_compatible, load_checkpoint
+from roadsfm.checkpoint import LastCheckpoint, check_compatible, load_checkpoint
 
 log = logging.getLogger(__name__)
 
@@ -57,12 +58,17 @@ def train(cfg: DictConfig) -> dict[str, float]:
     trainer: L.Trainer = hydra.utils.instantiate(cfg.trainer, logger=loggers or False, callbacks=callbacks)
     for lg in loggers:
         lg.log_hyperparams(OmegaConf.to_container(cfg, resolve=True))
+    last = next((cb for cb in trainer.callbacks if isinstance(cb, LastCheckpoint)), None)
     try:
         trainer.fit(model, datamodule=datamodule, ckpt_path=ckpt_path)
+    except SIGTERMException:  # SIGTERM / SIGUSR1: LastCheckpoint has written last.ckpt; a clean exit
+        log.warning("training stopped by a signal at step %d; resume with ckpt_path=%s", trainer.global_step,
+                    last.path if last is not None else "<a checkpoint>")
     finally:
         finish_wandb(loggers)
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}
     checkpoint_cb = trainer.checkpoint_callback
     if checkpoint_cb is not None and trainer.is_global_zero:
-        log.info("best checkpoint: %s; last: %s", checkpoint_cb.best_model_path, Path(checkpoint_cb.dirpath or ".") / "last.ckpt")
+        log.info("best checkpoint: %s; last: %s", checkpoint_cb.best_model_path,
+                 last.path if last is not None else Path(checkpoint_cb.dirpath or ".") / "last.ckpt")
     return metrics

@@ -16,7 +16,6 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 from torch.utils.data import DataLoader
-from tqdm.auto import tqdm
 
 from roadsfm.checkpoint import check_compatible, load_checkpoint
 from roadsfm.data.dataset import FrameTupleDataset
@@ -26,6 +25,7 @@ from roadsfm.data.kitti.odometry import KittiOdometryLayout
 from roadsfm.data.kitti.raw import KittiRawLayout
 from roadsfm.data.splits import SplitEntry
 from roadsfm.geometry import plane_homography, resize_intrinsics
+from roadsfm.progress import counter, track
 
 from . import report
 from .baselines import OrbVisualOdometry, estimate_road_homography
@@ -107,7 +107,7 @@ def predict_sequence(model, layout, seq: str, frames: list[int], size, batch_siz
     rel, normals, heights = [], [], []
     pred = SequencePrediction(frames=list(frames), rel_poses=np.zeros((0, 4, 4)), normals=None, heights=None)
     autocast = torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16")
-    bar = tqdm(total=len(dataset), desc=f"sequence {seq}", disable=not progress, leave=False)
+    bar = counter(len(dataset), f"sequence {seq}", enabled=progress)
     for batch in loader:
         with autocast:
             out = model.predict(batch["image"][:, 0], batch["image"][:, 1], source_before_target=True)
@@ -315,9 +315,9 @@ def _evaluate_vo(seq, preds, data, frames, gt, K_native, metrics, figures, out_d
             result = kitti_odometry_errors(gt, poses, align=align)
             key = f"vo.{seq}.{align}" if name == "ours" else f"vo.{seq}.{name}.{align}"
             set_metric(metrics, key, _vo_entry(result))
-    orb = OrbVisualOdometry(K_native).run(
-        (data.image(seq, f) for f in frames), progress=None
-    )
+    bar = counter(len(frames), f"ORB-VO sequence {seq}", enabled=progress)
+    orb = OrbVisualOdometry(K_native).run((data.image(seq, f) for f in frames), progress=lambda i: bar.update())
+    bar.close()
     trajectories["orb_vo"] = orb.poses
     for align in ("scale", "7dof"):
         set_metric(metrics, f"vo.{seq}.orb_vo.{align}", _vo_entry(kitti_odometry_errors(gt, orb.poses, align=align)))
@@ -359,7 +359,9 @@ def _evaluate_homography(seq, pred, data, frames, gt_poses, gt_planes, K_native,
     if pairs_path.is_file():
         pairs = load_pairs(pairs_path)
     else:
-        pairs = build_homography_pairs(_frame_stream(data, seq, frames))
+        bar = counter(len(frames), f"homography pairs sequence {seq}", enabled=progress)
+        pairs = build_homography_pairs(_frame_stream(data, seq, frames), progress=lambda f: bar.update())
+        bar.close()
         save_pairs(pairs_path, pairs)
     per_pair: dict[str, np.ndarray] = {}
     per_pair_title = "road homography reprojection error on the validation pairs"
@@ -500,7 +502,7 @@ def _evaluate_raw(model, data, cfg, metrics, figures, out_dir, wanted, precision
     examples = []
     loader = DataLoader(dataset, batch_size=int(cfg.batch_size), shuffle=False, num_workers=0)
     autocast = torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16")
-    for batch in tqdm(loader, desc="eigen depth", disable=not progress):
+    for batch in track(loader, len(dataset), "eigen depth", enabled=progress, size=lambda b: b["image"].shape[0]):
         with autocast:
             out = model.predict(batch["image"][:, 0])
         for k in range(batch["image"].shape[0]):
