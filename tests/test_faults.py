@@ -136,7 +136,7 @@ def test_failed_write_leaves_the_previous_checkpoint_intact(tmp_path, monkeypatc
 
 
 def test_disk_full_during_training_stops_it_and_keeps_the_last_good_checkpoint(tiny_world, tmp_path, monkeypatch):
-    # last.ckpt every 2 steps; the disk fills after the first write: the step-2 checkpoint survives
+    # last.ckpt every step; the disk fills after the first write: the step-1 checkpoint survives
     real_save = torch.save
     writes = []
 
@@ -148,14 +148,14 @@ def test_disk_full_during_training_stops_it_and_keeps_the_last_good_checkpoint(t
         return real_save(obj, f, *args, **kwargs)
 
     monkeypatch.setattr(torch, "save", fills_up)
-    overrides = tiny_overrides(tiny_world) + ["+trainer.max_steps=4", "callbacks.last_checkpoint.every_n_train_steps=2",
+    overrides = tiny_overrides(tiny_world) + ["+trainer.max_steps=2", "callbacks.last_checkpoint.every_n_train_steps=1",
                                               "trainer.limit_train_batches=4"]
     cfg = compose_config("train", overrides, tmp_path)
     with pytest.raises(OSError, match=r"could not write checkpoint .*last\.ckpt.*previous last\.ckpt is intact"):
         train(cfg)
     monkeypatch.undo()
     checkpoints = tmp_path / "checkpoints"
-    assert load_checkpoint(checkpoints / "last.ckpt")["global_step"] == 2
+    assert load_checkpoint(checkpoints / "last.ckpt")["global_step"] == 1
     assert sorted(p.name for p in checkpoints.iterdir()) == ["last.ckpt"]
 
 
@@ -255,9 +255,9 @@ def _plain_progress_steps(line: str) -> int | None:
 
 
 def test_sigkill_mid_epoch_then_resume_reaches_max_steps_losing_at_most_n_steps(tiny_world, tmp_path):
-    every, max_steps, kill_after = 3, 12, 7  # 4 steps an epoch: killed in epoch 1, after the step-6 checkpoint
+    every, max_steps, kill_after = 2, 8, 5  # 3 steps an epoch: killed in epoch 1, after the step-4 checkpoint
     overrides = [o for o in tiny_overrides(tiny_world) if o != "~callbacks.progress_bar"] + [
-        "trainer.limit_train_batches=4", f"+trainer.max_steps={max_steps}", "trainer.max_epochs=-1",
+        "trainer.limit_train_batches=3", f"+trainer.max_steps={max_steps}", "trainer.max_epochs=-1",
         f"callbacks.last_checkpoint.every_n_train_steps={every}", "callbacks.progress_bar.every_n_steps=1",
         "optim.scheduler.step_size=1", "optim.scheduler.gamma=0.5",  # the LR halves every epoch
     ]
@@ -288,7 +288,7 @@ def test_sigkill_mid_epoch_then_resume_reaches_max_steps_losing_at_most_n_steps(
     final = load_checkpoint(tmp_path / "second" / "checkpoints" / "last.ckpt")
     assert final["global_step"] == max_steps and final["epoch"] == 2
     assert {float(s["step"]) for s in final["optimizer_states"][0]["state"].values()} == {float(max_steps)}  # Adam went on
-    # the schedule went on too: halved after each of the 3 epochs, as in an uninterrupted run of the same
-    # overrides (measured: last_epoch 3, lr 1.25e-5); a scheduler restarted at the resume would say 2, 2.5e-5
-    assert final["lr_schedulers"][0]["last_epoch"] == 3
-    assert final["optimizer_states"][0]["param_groups"][0]["lr"] == pytest.approx(1e-4 * 0.5**3)
+    # the schedule went on too: halved after epochs 0 and 1, as in an uninterrupted run of the same overrides
+    # (measured: last_epoch 2, lr 2.5e-5); a scheduler restarted at the resume (in epoch 1) would say 1, 5e-5
+    assert final["lr_schedulers"][0]["last_epoch"] == 2
+    assert final["optimizer_states"][0]["param_groups"][0]["lr"] == pytest.approx(1e-4 * 0.5**2)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import logging
 import os
 import signal
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -71,7 +72,8 @@ class LastCheckpoint(Callback):
     # ------------------------------------------------------------------ signals
     def on_train_start(self, trainer, pl_module) -> None:
         self._saved_step = trainer.global_step  # nothing to save before a step has been taken (or resumed)
-        if not _slurm_requeues(trainer) and hasattr(signal, "SIGUSR1"):
+        in_main_thread = threading.current_thread() is threading.main_thread()  # where Python allows handlers
+        if in_main_thread and hasattr(signal, "SIGUSR1") and not _slurm_requeues(trainer):
             self._previous_usr1 = signal.signal(signal.SIGUSR1, self._on_sigusr1)
             self._usr1_installed = True
 
