@@ -14,6 +14,7 @@ on") summarises this file.
 | pose file with wrong rows                   | PoseFileError naming the file and the line                   |
 | non-finite loss                             | FloatingPointError naming the step and the term (or skip)    |
 | disk full while checkpointing               | OSError naming the checkpoint; previous last.ckpt loadable   |
+| a write killed midway                       | old last.ckpt whole; the next write removes the temporary   |
 | SIGKILL mid-epoch                           | resume from last.ckpt loses at most every_n_train_steps      |
 | SIGTERM / SIGUSR1 mid-epoch                 | last.ckpt at that step, training returns normally            |
 """
@@ -157,6 +158,32 @@ def test_disk_full_during_training_stops_it_and_keeps_the_last_good_checkpoint(t
     checkpoints = tmp_path / "checkpoints"
     assert load_checkpoint(checkpoints / "last.ckpt")["global_step"] == 1
     assert sorted(p.name for p in checkpoints.iterdir()) == ["last.ckpt"]
+
+
+def test_the_temporary_of_a_killed_write_is_removed_by_the_next_write(tmp_path):
+    stale = tmp_path / ".last.ckpt.k1ll3d.tmp"  # what atomic_path leaves when SIGKILL lands mid-write
+    stale.write_bytes(b"\0" * 4096)
+    AtomicCheckpointIO().save_checkpoint({"state_dict": {"w": torch.ones(2)}}, tmp_path / "last.ckpt")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["last.ckpt"]
+
+
+def test_sigusr1_stays_lightnings_under_slurm_auto_requeue(tmp_path):
+    from types import SimpleNamespace
+
+    from lightning.fabric.plugins.environments import LightningEnvironment, SLURMEnvironment
+
+    from roadsfm.checkpoint import LastCheckpoint
+
+    before = signal.getsignal(signal.SIGUSR1)
+    callback = LastCheckpoint(tmp_path, every_n_train_steps=10)
+    slurm = SimpleNamespace(global_step=0, strategy=SimpleNamespace(cluster_environment=SLURMEnvironment(auto_requeue=True)))
+    callback.on_train_start(slurm, None)
+    assert signal.getsignal(signal.SIGUSR1) == before  # Lightning's hpc checkpoint + requeue handles it
+    plain = SimpleNamespace(global_step=0, strategy=SimpleNamespace(cluster_environment=LightningEnvironment()))
+    callback.on_train_start(plain, None)
+    assert signal.getsignal(signal.SIGUSR1) == callback._on_sigusr1
+    callback.teardown(plain, None, "fit")
+    assert signal.getsignal(signal.SIGUSR1) == before
 
 
 # ---------------------------------------------------------------------------- data
