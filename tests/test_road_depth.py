@@ -7,12 +7,12 @@ import math
 import pytest
 import torch
 
+from roadsfm.bench import make_batch
 from roadsfm.geometry import invert_intrinsics, kitti_like_intrinsics, plane_depth, tilt_normals
 from roadsfm.losses import road_depth_loss
 from roadsfm.module import LossSettings
 from roadsfm.training import build_model
 from train_helpers import compose_config, tiny_overrides
-from test_train import make_batch
 
 H, W = 48, 160
 NORMAL = torch.tensor([[0.0, -1.0, 0.0]])
