@@ -25,6 +25,7 @@ def tiny_overrides(world: Path) -> list[str]:
         "data.batch_size=2",
         "data.num_workers=0",
         "data.persistent_workers=false",
+        "model.compile_photometric=false",  # compiling costs tens of seconds; tests/test_fused_losses.py checks the numbers
         "trainer.max_epochs=1",
         "+trainer.limit_train_batches=2",
         "+trainer.limit_val_batches=1",

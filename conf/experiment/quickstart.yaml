@@ -25,7 +25,6 @@ data:
   num_workers: 1          # one loader process beside the two compute threads
   persistent_workers: true
 model:
-  compile_photometric: true
   ground_warmup_steps: 300
   depth_net:
     init_depth: 10.0

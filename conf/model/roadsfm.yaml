@@ -27,4 +27,5 @@ nonfinite: raise   # raise | skip
 log_images_every_n_epochs: 1
 channels_last: true          # NHWC convolutions (oneDNN on CPU, tensor cores on GPU)
 ground_warmup_steps: 0       # optimizer steps with the Ground-CNN held at its initial output (the prior)
-compile_photometric: false   # torch.compile the SSIM + L1 error: faster steps after a ~30 s compile
+fused_photometric: true      # all scales and sources warped and scored at once (the same numbers as the plain loop)
+compile_photometric: true    # torch.compile the fused SSIM + L1 + minimum: faster steps after a one-off compile (~30-80 s)

@@ -1,7 +1,10 @@
-"""Benchmarks: `python -m roadsfm.bench train|render|eval [options]` (figures go to BENCHMARKS.md).
+"""Benchmarks: `python -m roadsfm.bench train|infer|loader|render|eval [options]` (figures go to BENCHMARKS.md).
 
 `train` times the whole training step (forward of the three CNNs, all losses, backward,
-Adam) on fixed batches, like Monodepth2's anchor in METHOD.md, and each part in isolation.
+Adam) on fixed batches, like Monodepth2's anchor in METHOD.md, and each part in isolation;
+it also reports the step's peak memory and checks that the fast photometric path gives the
+plain path's losses and gradients on its batch. `loader` times the training loader of a
+config (with its workers) in samples/s, to compare with the step's images/s.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from hydra import compose, initialize_config_dir
 
 from roadsfm.config import CONFIG_DIR, register_resolvers
 from roadsfm.geometry import invert_intrinsics, kitti_like_intrinsics
+from roadsfm.losses import min_reprojection_losses
 
 
 def make_batch(batch_size: int, height: int, width: int, frames: int = 3, seed: int = 0) -> dict[str, torch.Tensor]:
@@ -47,6 +51,50 @@ def build_module(overrides: list[str] | None = None):
     return model, model.optimizer_factory(params=model.parameters())
 
 
+def _reset_peak_memory() -> bool:
+    """Reset the kernel's peak resident set size of this process (Linux); False where it cannot."""
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+        return True
+    except OSError:
+        return False
+
+
+def _peak_memory_gib() -> float:
+    """Peak resident set size (VmHWM) of this process in GiB, since the last `_reset_peak_memory`."""
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 2**20
+    raise RuntimeError("no VmHWM in /proc/self/status")
+
+
+def _relative_difference(a: torch.Tensor, b: torch.Tensor) -> float:
+    return float((a - b).norm() / b.norm().clamp(min=1e-30))
+
+
+def fast_path_difference(model, batch: dict, autocast) -> tuple[float, float]:
+    """Relative differences between the fused (possibly compiled) and the plain photometric path on one
+    batch: the largest over the loss terms, and that of the gradient of all parameters (one vector)."""
+    fused = model.fused_photometric
+    results = []
+    for use_fused in (False, True):
+        model.fused_photometric = use_fused
+        model.zero_grad(set_to_none=True)
+        torch.manual_seed(0)  # the same auto-masking tie-breaker for both
+        with autocast():
+            terms = model.compute_losses(batch, model(batch["image_aug"]))
+        terms["total"].backward()
+        grad = torch.cat([p.grad.flatten() for p in model.parameters() if p.grad is not None])
+        results.append((torch.stack([terms[k].detach() for k in sorted(terms)]), grad))
+    model.fused_photometric = fused
+    model.zero_grad(set_to_none=True)
+    (plain_terms, plain_grad), (fused_terms, fused_grad) = results
+    term_difference = float(((fused_terms - plain_terms).abs() / plain_terms.abs().clamp(min=1e-30)).max())
+    return term_difference, _relative_difference(fused_grad, plain_grad)
+
+
 def _median_time(fn, steps: int, warmup: int) -> float:
     for _ in range(warmup):
         fn()
@@ -58,8 +106,16 @@ def _median_time(fn, steps: int, warmup: int) -> float:
     return statistics.median(times)
 
 
-def bench_train(height: int, width: int, batch_size: int, precision: str, steps: int, warmup: int, overrides=None) -> dict:
-    """Median seconds of a full training step and of its parts; images/s = batch_size / step time."""
+def bench_train(height: int, width: int, batch_size: int, precision: str, steps: int, warmup: int, overrides=None,
+                profile: bool = False) -> dict:
+    """Median seconds of a full training step and of its parts; images/s = batch_size / step time.
+
+    Also: the first step's seconds (torch.compile's one-off cost is in it), the peak resident memory
+    of the steps (GiB, Linux), and `fast_path_difference` of the freshly built model on the batch
+    (before any step: after Adam steps, pixels whose minimum over sources is a near-tie can change
+    winner under float rounding, which moves the gradient but not the loss).
+    profile: print torch.profiler's table of one step (operators by self CPU time) to stderr.
+    """
     model, optimizer = build_module(overrides)
     model.train()
     batch = make_batch(batch_size, height, width, frames=len(model.frame_ids))
@@ -93,9 +149,19 @@ def bench_train(height: int, width: int, batch_size: int, precision: str, steps:
         model.compute_losses(batch, out)["total"].backward()
 
     target, source = batch["image_aug"][:, 0], batch["image_aug"][:, 1]
-    result = {"height": height, "width": width, "batch_size": batch_size, "precision": precision}
-    result["step_s"] = _median_time(step, steps, warmup)
+    result = {"height": height, "width": width, "batch_size": batch_size, "precision": precision,
+              "fused_photometric": model.fused_photometric, "compiled": model.reprojection_fn is not min_reprojection_losses}
+    result["fast_path_loss_rel_diff"], result["fast_path_grad_rel_diff"] = fast_path_difference(model, batch, autocast)
+    can_measure_memory = _reset_peak_memory()
+    start = time.perf_counter()
+    step()
+    result["first_step_s"] = time.perf_counter() - start
+    result["step_s"] = _median_time(step, steps, max(warmup - 1, 0))
     result["images_per_s"] = batch_size / result["step_s"]
+    if can_measure_memory:
+        result["peak_memory_gib"] = _peak_memory_gib()
+    if profile:
+        _print_profile(step)
     parts = {
         "depth_net": network(model.depth_net, target),
         "pose_net": network(lambda a, b: model.pose_net(a, b), target, source),
@@ -110,6 +176,44 @@ def bench_train(height: int, width: int, batch_size: int, precision: str, steps:
         result[f"{name}_s"] = seconds
         result[f"{name}_share"] = seconds / result["step_s"]
     return result
+
+
+def _print_profile(fn) -> None:
+    import sys
+
+    from torch.profiler import ProfilerActivity
+    from torch.profiler import profile as torch_profile
+
+    with torch_profile(activities=[ProfilerActivity.CPU]) as prof:
+        fn()
+    print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=20), file=sys.stderr, flush=True)
+
+
+def bench_loader(overrides=None, batches: int = 20, warmup: int = 3) -> dict:
+    """Training loader throughput of a config (its workers, batch size, resolution and augmentation).
+
+    Median seconds per batch after `warmup` batches (worker start-up excluded); samples/s to compare
+    with the training step's images/s: the loader keeps up when its samples/s is the larger.
+    """
+    from hydra.utils import instantiate
+
+    register_resolvers()
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+        cfg = compose("train", overrides=["hydra.runtime.output_dir=.", *(overrides or [])], return_hydra_config=True)
+    datamodule = instantiate(cfg.data)
+    datamodule.prepare_data()
+    datamodule.setup("fit")
+    loader = iter(datamodule.train_dataloader())
+    for _ in range(warmup):
+        next(loader)
+    times = []
+    for _ in range(batches):
+        start = time.perf_counter()
+        next(loader)
+        times.append(time.perf_counter() - start)
+    seconds = statistics.median(times)
+    return {"what": "loader", "height": datamodule.height, "width": datamodule.width, "batch_size": datamodule.batch_size,
+            "num_workers": datamodule.num_workers, "batch_s": seconds, "samples_per_s": datamodule.batch_size / seconds}
 
 
 def bench_infer(height: int, width: int, precision: str, steps: int, warmup: int, overrides=None) -> dict:
@@ -145,6 +249,12 @@ def main(argv=None) -> None:
     tr.add_argument("--warmup", type=int, default=3)
     tr.add_argument("--threads", type=int, default=2)
     tr.add_argument("--override", action="append", default=[], help="Hydra override, e.g. experiment=monodepth2")
+    tr.add_argument("--profile", action="store_true", help="print torch.profiler's operator table of one step")
+    ld = sub.add_parser("loader", help="training loader samples/s with a config's workers")
+    ld.add_argument("--override", action="append", default=[], help="Hydra override, e.g. experiment=quickstart")
+    ld.add_argument("--batches", type=int, default=20)
+    ld.add_argument("--warmup", type=int, default=3)
+    ld.add_argument("--threads", type=int, default=2)
     inf = sub.add_parser("infer", help="inference frames/s at batch 1")
     inf.add_argument("--sizes", default="640x192")
     inf.add_argument("--precision", default="fp32,bf16")
@@ -159,7 +269,8 @@ def main(argv=None) -> None:
         for size in args.sizes.split(","):
             width, height = (int(x) for x in size.lower().split("x"))
             for precision in args.precision.split(","):
-                result = bench_train(height, width, args.batch_size, precision, args.steps, args.warmup, args.override)
+                result = bench_train(height, width, args.batch_size, precision, args.steps, args.warmup, args.override,
+                                     args.profile)
                 print(json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in result.items()}), flush=True)
     elif args.what == "infer":
         torch.set_num_threads(args.threads)
@@ -168,6 +279,10 @@ def main(argv=None) -> None:
             for precision in args.precision.split(","):
                 result = bench_infer(height, width, precision, args.steps, args.warmup)
                 print(json.dumps({k: round(v, 3) if isinstance(v, float) else v for k, v in result.items()}), flush=True)
+    elif args.what == "loader":
+        torch.set_num_threads(args.threads)
+        result = bench_loader(args.override, args.batches, args.warmup)
+        print(json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in result.items()}), flush=True)
     elif args.what == "render":
         from roadsfm.data.synthetic.bench import benchmark_render
 

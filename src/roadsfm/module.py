@@ -16,12 +16,12 @@ import torch
 import torch.nn.functional as F
 from omegaconf import DictConfig, OmegaConf
 
-from roadsfm.geometry import plane_homography, warp_by_depth
+from roadsfm.geometry import plane_homography, warp_by_depth, warp_by_depths
 from roadsfm.losses import (
     apply_scale,
     homography_loss,
     identity_error,
-    photometric_error,
+    min_reprojection_losses,
     reprojection_loss,
     smoothness_loss,
 )
@@ -86,12 +86,18 @@ class RoadSfMModule(L.LightningModule):
         log_images_every_n_epochs: how often the first validation batch is drawn into the logger.
         channels_last: run the CNNs in channels-last memory format (oneDNN's fast path on CPUs, and
             tensor cores on GPUs).
-        compile_photometric: torch.compile the per-pixel photometric error (SSIM + L1), the largest
-            elementwise cost of a step; a one-off compile of about half a minute.
+        compile_photometric: torch.compile the fused photometric loss (SSIM, L1 and the minimum over
+            sources, all scales at once), the largest elementwise cost of a step; a one-off compile
+            of 30-80 s on 2 CPU cores (cached by inductor for later runs), and again for each new
+            batch shape (e.g. validation). Only the fused path is compiled.
         ground_warmup_steps: for this many optimizer steps the Ground-CNN runs without gradient, so
             the plane stays at its initial output (the calibrated prior) while the homography loss
             pulls the Pose-CNN's translation to metric scale; then it trains with the rest. 0: from
             the first step (the paper).
+        fused_photometric: warp every source with every scale's depth in one sampling call and score
+            them in one pass that filters the target's SSIM moments once (`geometry.warp_by_depths`,
+            `losses.min_reprojection_losses`); False: the plain loop, scale by scale and source by
+            source. Both give the same losses and gradients to float rounding (tests/test_fused_losses.py).
     """
 
     def __init__(
@@ -109,6 +115,7 @@ class RoadSfMModule(L.LightningModule):
         channels_last: bool = True,
         compile_photometric: bool = False,
         ground_warmup_steps: int = 0,
+        fused_photometric: bool = True,
     ) -> None:
         super().__init__()
         self.loss_settings = LossSettings.from_mapping(loss)
@@ -140,7 +147,8 @@ class RoadSfMModule(L.LightningModule):
         self.ground_warmup_steps = int(ground_warmup_steps)
         if self.channels_last:
             self.to(memory_format=torch.channels_last)
-        self.photometric_fn = torch.compile(photometric_error, dynamic=False) if compile_photometric else photometric_error
+        self.fused_photometric = bool(fused_photometric)
+        self.reprojection_fn = torch.compile(min_reprojection_losses, dynamic=False) if compile_photometric else min_reprojection_losses
         # plain types only: checkpoints must load with torch.load(weights_only=True)
         self.save_hyperparameters(
             {
@@ -242,28 +250,14 @@ class RoadSfMModule(L.LightningModule):
             images = batch["image"].float()
             target, sources = images[:, 0], images[:, 1:]
             K, inv_K = batch["K"].float(), batch["inv_K"].float()
-            n_src = sources.shape[1]
-            photometric, smooth = [], []
-            # the unwarped sources' error does not depend on the scale: computed once, not once per scale
-            identity = identity_error(target, sources, s.alpha, error_fn=self.photometric_fn) if s.automask else None
-            for scale, (disp, depth) in enumerate(zip(out["disp"], out["depth"])):
-                warped = torch.stack(
-                    [warp_by_depth(sources[:, j], depth, K, inv_K, out["s_T_t"][:, j])[0] for j in range(n_src)], dim=1
-                )
-                loss_p, _ = reprojection_loss(
-                    target, warped, sources, alpha=s.alpha, automask=s.automask, identity=identity,
-                    error_fn=self.photometric_fn,
-                )
-                photometric.append(loss_p)
-                image_s = target if disp.shape[-2:] == target.shape[-2:] else F.interpolate(
-                    target, size=disp.shape[-2:], mode="area"
-                )
-                smooth.append(smoothness_loss(disp.float(), image_s) / (2**scale))
-            terms = {"photometric": torch.stack(photometric).mean(), "smoothness": torch.stack(smooth).mean()}
+            terms = {
+                "photometric": self._photometric_loss(target, sources, K, inv_K, out),
+                "smoothness": self._smoothness_loss(target, out["disp"]),
+            }
             if self.ground_net is not None:
                 homog, pixels = [], []
                 valid = batch.get("road_mask_valid")
-                for j in range(n_src):
+                for j in range(sources.shape[1]):
                     H = plane_homography(K, out["s_T_t"][:, j], out["normal"], out["height"])
                     loss_h, _, weight = homography_loss(target, sources[:, j], H, batch["road_mask"].float(), valid)
                     homog.append(loss_h)
@@ -274,6 +268,33 @@ class RoadSfMModule(L.LightningModule):
                 terms["homography"] = target.new_zeros(())
             terms["total"] = s.mu * terms["photometric"] + s.smoothness * terms["smoothness"] + s.xi * terms["homography"]
         return terms
+
+    def _photometric_loss(self, target, sources, K, inv_K, out) -> torch.Tensor:
+        """E_p: the auto-masked minimum reprojection loss of each scale's full-resolution depth, averaged over scales."""
+        s = self.loss_settings
+        # the unwarped sources' error does not depend on the scale: computed once, not once per scale
+        identity = identity_error(target, sources, s.alpha) if s.automask else None
+        if self.fused_photometric:
+            warped = warp_by_depths(sources, torch.stack(out["depth"], dim=1), K, inv_K, out["s_T_t"])
+            return self.reprojection_fn(target, warped, identity, s.alpha).mean()
+        # the plain path, one scale and one source at a time (the reference the fused path is tested against)
+        per_scale = []
+        for depth in out["depth"]:
+            warped = torch.stack(
+                [warp_by_depth(sources[:, j], depth, K, inv_K, out["s_T_t"][:, j])[0] for j in range(sources.shape[1])],
+                dim=1,
+            )
+            loss, _ = reprojection_loss(target, warped, sources, s.alpha, s.automask, identity=identity)
+            per_scale.append(loss)
+        return torch.stack(per_scale).mean()
+
+    def _smoothness_loss(self, target: torch.Tensor, disps: Sequence[torch.Tensor]) -> torch.Tensor:
+        """E_s at each disparity's own resolution, divided by 2^scale (Monodepth2), averaged over scales."""
+        per_scale = []
+        for scale, disp in enumerate(disps):
+            image = target if disp.shape[-2:] == target.shape[-2:] else F.interpolate(target, size=disp.shape[-2:], mode="area")
+            per_scale.append(smoothness_loss(disp.float(), image) / (2**scale))
+        return torch.stack(per_scale).mean()
 
     def _check_finite(self, terms: Mapping[str, torch.Tensor]) -> bool:
         bad = [name for name, value in terms.items() if not torch.isfinite(value).all()]

@@ -11,7 +11,7 @@ from .pose import (
     relative_transform,
     rotation_angle,
 )
-from .warp import ALIGN_CORNERS, backproject, pixel_grid, pixels_to_grid, project, sample_image, warp_by_depth, warp_by_homography
+from .warp import ALIGN_CORNERS, backproject, pixel_grid, pixels_to_grid, project, sample_image, warp_by_depth, warp_by_depths, warp_by_homography
 
 __all__ = [
     "ALIGN_CORNERS",
@@ -40,5 +40,6 @@ __all__ = [
     "sample_image",
     "tilt_normals",
     "warp_by_depth",
+    "warp_by_depths",
     "warp_by_homography",
 ]

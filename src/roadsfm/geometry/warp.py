@@ -11,6 +11,7 @@ import torch.nn.functional as F
 from kornia.geometry.linalg import transform_points
 
 ALIGN_CORNERS = True  # pixel centres at integers: the normalised grid is corner-aligned
+PROJECTION_EPS = 1e-6  # smallest z (metres) a projected point is divided by
 
 
 def pixel_grid(height: int, width: int, dtype=torch.float32, device=None) -> torch.Tensor:
@@ -36,7 +37,7 @@ def backproject(depth: torch.Tensor, inv_K: torch.Tensor) -> torch.Tensor:
     return (rays * depth.reshape(b, 1, h * w)).reshape(b, 3, h, w)
 
 
-def project(points: torch.Tensor, K: torch.Tensor, s_T_t: torch.Tensor | None = None, eps: float = 1e-6):
+def project(points: torch.Tensor, K: torch.Tensor, s_T_t: torch.Tensor | None = None, eps: float = PROJECTION_EPS):
     """Pixels (B, H, W, 2) and depths (B, 1, H, W) of points (B, 3, H, W), moved by s_T_t (B, 4, 4) if given."""
     _check_image(points, "points")
     b, _, h, w = points.shape
@@ -82,6 +83,46 @@ def warp_by_depth(source: torch.Tensor, depth: torch.Tensor, K: torch.Tensor, in
     pix, z = project(backproject(depth, inv_K), K, s_T_t)
     warped, inside = sample_image(source, pix)
     return warped, inside * (z > 1e-3).to(inside.dtype)
+
+
+def warp_by_depths(sources: torch.Tensor, depths: torch.Tensor, K: torch.Tensor, inv_K: torch.Tensor, s_T_t: torch.Tensor):
+    """Every source frame warped into the target view with each of several target depths, in one sampling call.
+
+    The same p_s ~ K (R D_t(p_t) K^-1 p_t + t) as `warp_by_depth`, written as (K R K^-1 p_t) D_t + K t:
+    the rays K R K^-1 p_t depend on the pose only, so they are built once per source, not once per depth
+    (Monodepth2's four full-resolution scales share them). Sampling, the pixel convention and the
+    `border` padding are `sample_image`'s.
+
+    Args:
+        sources: (B, S, C, H, W) the S source frames.
+        depths: (B, N, 1, H, W) N target depth maps (e.g. one per decoder scale, at full resolution).
+        K, inv_K: (B, 3, 3) intrinsics of these images and their inverse.
+        s_T_t: (B, S, 4, 4) T_{t->s} for each source.
+
+    Returns:
+        (B, N, S, C, H, W): [:, n, j] is `warp_by_depth(sources[:, j], depths[:, n], K, inv_K, s_T_t[:, j])[0]`.
+    """
+    if sources.dim() != 5:
+        raise ValueError(f"sources must have shape (B, S, C, H, W), got {tuple(sources.shape)}")
+    b, s, c, h, w = sources.shape
+    if depths.dim() != 5 or depths.shape[0] != b or depths.shape[2:] != (1, h, w):
+        raise ValueError(f"depths must have shape ({b}, N, 1, {h}, {w}), got {tuple(depths.shape)}")
+    if K.shape != (b, 3, 3) or inv_K.shape != (b, 3, 3):
+        raise ValueError(f"K and inv_K must have shape ({b}, 3, 3), got {tuple(K.shape)}, {tuple(inv_K.shape)}")
+    if s_T_t.shape != (b, s, 4, 4):
+        raise ValueError(f"s_T_t must have shape ({b}, {s}, 4, 4), got {tuple(s_T_t.shape)}")
+    n = depths.shape[1]
+    K_s = K.unsqueeze(1)
+    pixels = pixel_grid(h, w, K.dtype, K.device).reshape(h * w, 3).T
+    rays = (K_s @ s_T_t[..., :3, :3] @ inv_K.unsqueeze(1)) @ pixels  # (B, S, 3, H W)
+    offset = K_s @ s_T_t[..., :3, 3:]  # (B, S, 3, 1)
+    cam = rays.unsqueeze(1) * depths.reshape(b, n, 1, 1, h * w) + offset.unsqueeze(1)  # (B, N, S, 3, H W)
+    pix = cam[:, :, :, :2] / cam[:, :, :, 2:].clamp(min=PROJECTION_EPS)
+    pix = pix.transpose(-1, -2).reshape(b * n * s, h, w, 2)
+    # the sources repeated for each depth (no gradient flows into them): one grid_sample over B N S images
+    flat = sources.unsqueeze(1).expand(b, n, s, c, h, w).reshape(b * n * s, c, h, w)
+    warped, _ = sample_image(flat, pix)
+    return warped.view(b, n, s, c, h, w)
 
 
 def warp_by_homography(source: torch.Tensor, s_H_t: torch.Tensor, size: tuple[int, int] | None = None):

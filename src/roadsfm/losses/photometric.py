@@ -28,6 +28,10 @@ SSIM_C2 = 0.03**2
 # textureless areas where warped and unwarped errors tie exactly, neither wins systematically.
 IDENTITY_TIE_BREAK = 1e-5
 
+# The 3 taps (side, centre, side) of that Gaussian, as floats for `_gaussian_blur`.
+_SSIM_TAPS = get_gaussian_kernel1d(SSIM_WINDOW, SSIM_SIGMA, dtype=torch.float64)[0].tolist()
+assert SSIM_WINDOW == 3 and len(_SSIM_TAPS) == 3, "_gaussian_blur is written for a 3x3 window"
+
 # error_fn(pred, target, alpha) -> (B, 1, H, W); photometric_error or e.g. torch.compile(photometric_error).
 ErrorFn = Callable[[torch.Tensor, torch.Tensor, float], torch.Tensor]
 
@@ -86,6 +90,70 @@ def ssim_map(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     return num / den
 
 
+def _gaussian_blur(x: torch.Tensor) -> torch.Tensor:
+    """kornia's 3x3 SSIM Gaussian over each channel of x (..., H, W), reflect-padded to the same size.
+
+    Written as two passes of shifted sums rather than a depthwise convolution: the same window,
+    and elementwise work that torch.compile fuses with the SSIM around it (oneDNN's depthwise
+    backward alone cost about a second a step at 320x96).
+    """
+    side, centre = _SSIM_TAPS[0], _SSIM_TAPS[1]
+    p = F.pad(x.reshape(-1, *x.shape[-3:]), (1, 1, 1, 1), mode="reflect")  # reflect padding takes 4-D input
+    rows = (p[..., :, :-2] + p[..., :, 2:]) * side + p[..., :, 1:-1] * centre
+    return ((rows[..., :-2, :] + rows[..., 2:, :]) * side + rows[..., 1:-1, :] * centre).view(x.shape)
+
+
+def photometric_errors(images: torch.Tensor, target: torch.Tensor, alpha: float = SSIM_WEIGHT) -> torch.Tensor:
+    """`photometric_error` of K images per sample (B, K, C, H, W) against its target (B, C, H, W) -> (B, K, H, W).
+
+    The target's local mean and variance are filtered once for all K images, so each image costs three
+    filtered moments (x, x^2, x y) instead of five. The same numbers as `photometric_error` image by
+    image, to float rounding (tests/test_losses.py). Float32 whatever the autocast state.
+    """
+    _check(target, "target", (None, None, None, None))
+    b, c, h, w = target.shape
+    _check(images, "images", (b, None, c, h, w))
+    k = images.shape[1]
+    with torch.autocast(device_type=images.device.type, enabled=False):
+        dtype = torch.promote_types(torch.promote_types(images.dtype, target.dtype), torch.float32)
+        x, y = images.to(dtype), target.to(dtype)
+        mu_y, yy = _gaussian_blur(y).unsqueeze(1), _gaussian_blur(y * y).unsqueeze(1)
+        y = y.unsqueeze(1)
+        mu_x, xx, xy = _gaussian_blur(x), _gaussian_blur(x * x), _gaussian_blur(x * y)
+        mu_xy, mu_xx, mu_yy = mu_x * mu_y, mu_x * mu_x, mu_y * mu_y
+        num = (2 * mu_xy + SSIM_C1) * (2 * (xy - mu_xy) + SSIM_C2)
+        den = (mu_xx + mu_yy + SSIM_C1) * ((xx - mu_xx) + (yy - mu_yy) + SSIM_C2)
+        dssim = (num / den).neg_().add_(1.0).mul_(0.5).clamp_(0.0, 1.0)
+        return dssim.mul_(alpha).add_((x - y).abs(), alpha=1.0 - alpha).mean(dim=2)
+
+
+def min_reprojection_losses(
+    target: torch.Tensor, warped: torch.Tensor, identity: torch.Tensor | None, alpha: float = SSIM_WEIGHT,
+    error_fn: Callable = photometric_errors,
+) -> torch.Tensor:
+    """`reprojection_loss` (without a validity mask) of N sets of warped sources at once -> (N,) losses.
+
+    Args:
+        target: (B, 3, H, W) the target frame.
+        warped: (B, N, S, 3, H, W) the S sources warped with each of N depths (`geometry.warp_by_depths`).
+        identity: (B, S, H, W) `identity_error(target, sources)` for auto-masking, or None (no auto-masking).
+        error_fn: `photometric_errors` or a compiled version of it.
+
+    Returns:
+        (N,): per set, the mean over pixels of the per-pixel minimum over its sources (and the
+        unwarped sources' identity error).
+    """
+    _check(target, "target", (None, 3, None, None))
+    b, _, h, w = target.shape
+    _check(warped, "warped", (b, None, None, 3, h, w))
+    n, s = warped.shape[1:3]
+    error = error_fn(warped.view(b, n * s, 3, h, w), target, alpha).view(b, n, s, h, w)
+    if identity is not None:
+        _check(identity, "identity", (b, s, h, w))
+        error = torch.cat([identity.to(error.dtype).unsqueeze(1).expand(-1, n, -1, -1, -1), error], dim=2)
+    return error.min(dim=2).values.mean(dim=(0, 2, 3))  # min, not amin: one winner per pixel, as in reprojection_loss
+
+
 def _stacked_error(target: torch.Tensor, images: torch.Tensor, alpha: float, error_fn: ErrorFn) -> torch.Tensor:
     """error_fn of each of S images (B, S, 3, H, W) against target (B, 3, H, W) -> (B, S, H, W), in one call."""
     b, s = images.shape[:2]
@@ -110,7 +178,8 @@ def identity_error(
         target: (B, 3, H, W); sources: (B, S, 3, H, W), images in [0, 1].
         generator: torch generator of the tie-breaker noise (None: torch's default generator,
             so torch.manual_seed makes it reproducible).
-        error_fn: the per-pixel error (see `reprojection_loss`).
+        error_fn: the per-pixel error (see `reprojection_loss`); `photometric_error` is computed
+            as `photometric_errors`, its batched form that filters the target's moments once.
 
     Returns:
         (B, S, H, W) error, without gradient.
@@ -118,7 +187,10 @@ def identity_error(
     _check(target, "target", (None, 3, None, None))
     _check(sources, "sources", (target.shape[0], None, 3, *target.shape[-2:]))
     with torch.no_grad():
-        error = _stacked_error(target, sources, alpha, error_fn)
+        if error_fn is photometric_error:
+            error = photometric_errors(sources, target, alpha)
+        else:
+            error = _stacked_error(target, sources, alpha, error_fn)
         noise = torch.randn(error.shape, generator=generator, dtype=error.dtype, device=error.device)
         return error.add_(noise, alpha=IDENTITY_TIE_BREAK)
 
