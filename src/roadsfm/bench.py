@@ -95,14 +95,19 @@ def fast_path_difference(model, batch: dict, autocast) -> tuple[float, float]:
     return term_difference, _relative_difference(fused_grad, plain_grad)
 
 
-def _median_time(fn, steps: int, warmup: int) -> float:
+def _median_time(fn, steps: int, warmup: int, cpu_times: list | None = None) -> float:
+    """Median wall seconds of fn after `warmup` calls; each call's CPU seconds of this process are
+    appended to cpu_times if given (with 1 thread a measure of the work that other processes on a
+    shared machine disturb less than the wall time)."""
     for _ in range(warmup):
         fn()
     times = []
     for _ in range(steps):
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.process_time()
         fn()
         times.append(time.perf_counter() - start)
+        if cpu_times is not None:
+            cpu_times.append(time.process_time() - cpu_start)
     return statistics.median(times)
 
 
@@ -156,8 +161,10 @@ def bench_train(height: int, width: int, batch_size: int, precision: str, steps:
     start = time.perf_counter()
     step()
     result["first_step_s"] = time.perf_counter() - start
-    result["step_s"] = _median_time(step, steps, max(warmup - 1, 0))
+    cpu_times: list[float] = []
+    result["step_s"] = _median_time(step, steps, max(warmup - 1, 0), cpu_times)
     result["images_per_s"] = batch_size / result["step_s"]
+    result["step_cpu_s"] = statistics.median(cpu_times)
     if can_measure_memory:
         result["peak_memory_gib"] = _peak_memory_gib()
     if profile:
