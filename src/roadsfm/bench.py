@@ -278,7 +278,7 @@ def main(argv=None) -> None:
             for precision in args.precision.split(","):
                 result = bench_train(height, width, args.batch_size, precision, args.steps, args.warmup, args.override,
                                      args.profile)
-                print(json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in result.items()}), flush=True)
+                print(json.dumps({k: float(f"{v:.4g}") if isinstance(v, float) else v for k, v in result.items()}), flush=True)
     elif args.what == "infer":
         torch.set_num_threads(args.threads)
         for size in args.sizes.split(","):
@@ -289,7 +289,7 @@ def main(argv=None) -> None:
     elif args.what == "loader":
         torch.set_num_threads(args.threads)
         result = bench_loader(args.override, args.batches, args.warmup)
-        print(json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in result.items()}), flush=True)
+        print(json.dumps({k: float(f"{v:.4g}") if isinstance(v, float) else v for k, v in result.items()}), flush=True)
     elif args.what == "render":
         from roadsfm.data.synthetic.bench import benchmark_render
 
