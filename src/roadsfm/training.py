@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import time
 from pathlib import Path
 
 import hydra
@@ -59,6 +60,7 @@ def train(cfg: DictConfig) -> dict[str, float]:
     for lg in loggers:
         lg.log_hyperparams(OmegaConf.to_container(cfg, resolve=True))
     last = next((cb for cb in trainer.callbacks if isinstance(cb, LastCheckpoint)), None)
+    start = time.perf_counter()
     try:
         trainer.fit(model, datamodule=datamodule, ckpt_path=ckpt_path)
     except SIGTERMException:  # SIGTERM / SIGUSR1: LastCheckpoint has written last.ckpt; a clean exit
@@ -66,6 +68,9 @@ def train(cfg: DictConfig) -> dict[str, float]:
                     last.path if last is not None else "<a checkpoint>")
     finally:
         finish_wandb(loggers)
+    # the figure a time-limited run (the quickstart's 16 minutes) is judged by
+    log.info("reached optimizer step %d (epoch %d) in %.0f s", trainer.global_step, trainer.current_epoch,
+             time.perf_counter() - start)
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}
     checkpoint_cb = trainer.checkpoint_callback
     if checkpoint_cb is not None and trainer.is_global_zero:

@@ -2,7 +2,16 @@
 consistency, scale step (METHOD.md)."""
 
 from .homography import HomographyLossOutput, homography_loss
-from .photometric import IDENTITY_TIE_BREAK, SSIM_WEIGHT, identity_error, photometric_error, reprojection_loss, ssim_map
+from .photometric import (
+    IDENTITY_TIE_BREAK,
+    SSIM_WEIGHT,
+    identity_error,
+    min_reprojection_losses,
+    photometric_error,
+    photometric_errors,
+    reprojection_loss,
+    ssim_map,
+)
 from .road_depth import ROUTINGS, RoadDepthLossOutput, road_depth_loss
 from .scale import SCALE_MODES, apply_scale, depth_scale
 from .smoothness import smoothness_loss
@@ -18,7 +27,9 @@ __all__ = [
     "depth_scale",
     "homography_loss",
     "identity_error",
+    "min_reprojection_losses",
     "photometric_error",
+    "photometric_errors",
     "reprojection_loss",
     "road_depth_loss",
     "smoothness_loss",
