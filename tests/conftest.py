@@ -20,3 +20,16 @@ def tiny_world(tmp_path_factory) -> Path:
     from roadsfm.data.synthetic import generate_world, preset
 
     return generate_world(tmp_path_factory.mktemp("worlds") / "tiny", preset("tiny"), progress=False)
+
+
+@pytest.fixture(scope="session")
+def trained_checkpoint(tiny_world, tmp_path_factory) -> Path:
+    """A checkpoint of two training steps on the tiny world at 160x64, written by the real training job
+    (shared by the evaluation, prediction and export tests)."""
+    from train_helpers import compose_config, tiny_overrides
+
+    from roadsfm.training import train
+
+    out = tmp_path_factory.mktemp("train_run")
+    train(compose_config("train", tiny_overrides(tiny_world) + ["+trainer.max_steps=2"], out))
+    return out / "checkpoints" / "last.ckpt"

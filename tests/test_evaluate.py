@@ -8,17 +8,9 @@ import pytest
 import torch
 from train_helpers import compose_config, tiny_overrides
 
-from roadsfm.evaluation.runner import evaluate, load_model
+from roadsfm.evaluation.runner import evaluate
+from roadsfm.inference import load_model
 from roadsfm.training import train
-
-
-@pytest.fixture(scope="module")
-def trained_checkpoint(tiny_world, tmp_path_factory):
-    """A checkpoint of two training steps on the tiny world, written by the real training job."""
-    out = tmp_path_factory.mktemp("train_run")
-    cfg = compose_config("train", tiny_overrides(tiny_world) + ["+trainer.max_steps=2"], out)
-    train(cfg)
-    return out / "checkpoints" / "last.ckpt"
 
 
 def eval_overrides(world) -> list[str]:

@@ -113,11 +113,17 @@ def bench_train(height: int, width: int, batch_size: int, precision: str, steps:
 
 
 def bench_infer(height: int, width: int, precision: str, steps: int, warmup: int, overrides=None) -> dict:
-    """Depth-CNN inference at batch 1 (Monodepth2's anchor) and the whole model's per-pair inference."""
+    """Depth-CNN inference at batch 1 (Monodepth2's anchor) and the Predictor's whole per-pair inference:
+    depth, pose, Ground-CNN and the road homography (roadsfm.inference.Predictor.infer), model only."""
+    from roadsfm.inference import ModelSpec, Predictor
+
     model, _ = build_module(overrides)
-    model.eval()
+    spec = ModelSpec(height=height, width=width, camera_height=model.camera_height, frame_ids=tuple(model.frame_ids),
+                     normal_prior=None)
+    predictor = Predictor(model, spec, device="cpu", precision="bf16" if precision == "bf16" else "32")
     image = torch.rand(1, 3, height, width)
     source = torch.rand(1, 3, height, width)
+    K = torch.as_tensor(kitti_like_intrinsics(width, height), dtype=torch.float32)[None]
     autocast = (lambda: torch.autocast("cpu", dtype=torch.bfloat16)) if precision == "bf16" else nullcontext
 
     def depth_only():
@@ -125,13 +131,12 @@ def bench_infer(height: int, width: int, precision: str, steps: int, warmup: int
             model.depth_net(model._layout(image))
 
     def full_pair():
-        with torch.no_grad(), autocast():
-            model.predict(image, source)
+        predictor.infer(image, source, K)
 
     depth_s = _median_time(depth_only, steps, warmup)
     pair_s = _median_time(full_pair, steps, warmup)
     return {"height": height, "width": width, "precision": precision, "depth_fps": 1 / depth_s,
-            "depth_pose_ground_fps": 1 / pair_s}
+            "depth_pose_ground_homography_fps": 1 / pair_s}
 
 
 def main(argv=None) -> None:

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import hydra
 import lightning as L
+from lightning.pytorch import Callback
 from omegaconf import DictConfig, OmegaConf
 
 from roadsfm.checkpoint import check_compatible, load_checkpoint
@@ -30,7 +31,42 @@ def build_model(cfg: DictConfig):
         key: OmegaConf.to_container(cfg[key], resolve=True) for key in ("model", "loss", "optim") if key in cfg
     }
     model.build_config["camera_height"] = float(cfg.camera_height)
+    model.build_config["normal_prior"] = [float(x) for x in cfg.normal_prior]
+    # what inference needs beside the weights (roadsfm.inference.ModelSpec); K is added by RecordCamera
+    model.build_config["data"] = {
+        "height": int(cfg.data.height), "width": int(cfg.data.width), "frame_ids": [int(f) for f in cfg.data.frame_ids],
+    }
     return model
+
+
+class RecordCamera(Callback):
+    """Puts the working-resolution K of the first unflipped training sample into the checkpoint's config, the
+    camera a user's images are assumed to share when predict.py is given no intrinsics."""
+
+    def on_train_batch_start(self, trainer, pl_module, batch, batch_idx) -> None:
+        config = pl_module.build_config
+        if config is None or "K" in config.setdefault("data", {}):
+            return
+        unflipped = (~batch["flipped"]).nonzero() if "flipped" in batch else [[0]]
+        if len(unflipped):
+            config["data"]["K"] = batch["K"][int(unflipped[0][0])].double().cpu().tolist()
+
+
+def evaluate_command(cfg: DictConfig, last_ckpt: Path) -> str:
+    """The evaluate.py command line for a checkpoint of this run: the same data (group, root, preset or camera,
+    world overrides); resolution, camera height and frame ids come from the checkpoint itself."""
+    from hydra.core.hydra_config import HydraConfig
+
+    parts = ["python evaluate.py", f"ckpt_path={last_ckpt.resolve()}"]
+    world = []
+    if HydraConfig.initialized():
+        hc = HydraConfig.get()
+        parts.append(f"data={hc.runtime.choices.get('data', 'synthetic')}")
+        world = [o for o in hc.overrides.task if o.lstrip("+").startswith("data.world")]
+    if cfg.data.get("root"):
+        parts.append(f"data.root={Path(str(cfg.data.root)).resolve()}")
+    parts += [f"data.{key}={cfg.data[key]}" for key in ("preset", "camera") if cfg.data.get(key) is not None]
+    return " ".join(parts + world)
 
 
 def finish_wandb(loggers) -> None:
@@ -53,7 +89,7 @@ def train(cfg: DictConfig) -> dict[str, float]:
     if ckpt_path:
         check_compatible(model, load_checkpoint(ckpt_path), ckpt_path)
     loggers = instantiate_group(cfg.get("logger"))
-    callbacks = instantiate_group(cfg.get("callbacks"))
+    callbacks = instantiate_group(cfg.get("callbacks")) + [RecordCamera()]
     trainer: L.Trainer = hydra.utils.instantiate(cfg.trainer, logger=loggers or False, callbacks=callbacks)
     for lg in loggers:
         lg.log_hyperparams(OmegaConf.to_container(cfg, resolve=True))
@@ -64,5 +100,8 @@ def train(cfg: DictConfig) -> dict[str, float]:
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}
     checkpoint_cb = trainer.checkpoint_callback
     if checkpoint_cb is not None and trainer.is_global_zero:
-        log.info("best checkpoint: %s; last: %s", checkpoint_cb.best_model_path, Path(checkpoint_cb.dirpath or ".") / "last.ckpt")
+        last = Path(checkpoint_cb.dirpath or ".") / "last.ckpt"
+        log.info("best checkpoint: %s; last: %s", checkpoint_cb.best_model_path, last)
+        if last.is_file():
+            print(f"Evaluate this run's last checkpoint with:\n  {evaluate_command(cfg, last)}", flush=True)
     return metrics

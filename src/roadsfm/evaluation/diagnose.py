@@ -328,14 +328,21 @@ def _run_plane(args, parser) -> dict:
     from omegaconf import open_dict
 
     from ..config import CONFIG_DIR, register_resolvers
-    from .runner import load_model
+    from ..inference import load_model, log_contradictions
 
     if not Path(args.ckpt).is_file():
         parser.error(f"checkpoint {args.ckpt} does not exist")
-    model = load_model(args.ckpt)
+    model, spec = load_model(args.ckpt)
+    # the checkpoint's resolution and frames first: the user's overrides come after and win (logged)
+    from_checkpoint = [f"data.frame_ids=[{','.join(str(f) for f in spec.frame_ids)}]"]
+    from_checkpoint += [f"data.{k}={getattr(spec, k)}" for k in ("height", "width") if getattr(spec, k) is not None]
+    given = {o.split("=", 1)[0].removeprefix("data."): o.split("=", 1)[1] for o in args.overrides
+             if o.split("=", 1)[0] in ("data.height", "data.width")}
+    log_contradictions(spec, {k: int(v) for k, v in given.items()}, "the diagnose command line")
     register_resolvers()
     with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
-        cfg = compose("train", overrides=[*args.overrides, f"data.batch_size={args.batch_size}"], return_hydra_config=True)
+        cfg = compose("train", overrides=[*from_checkpoint, *args.overrides, f"data.batch_size={args.batch_size}"],
+                      return_hydra_config=True)
     with open_dict(cfg):  # what @hydra.main would set: paths resolve against the working directory
         cfg.hydra.runtime.cwd = os.getcwd()
         cfg.hydra.runtime.output_dir = os.getcwd()

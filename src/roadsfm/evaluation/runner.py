@@ -6,6 +6,7 @@ depth, the chained ego-motion, the ground plane and the road homography H_{t->t-
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -14,18 +15,18 @@ from pathlib import Path
 import hydra
 import numpy as np
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, OmegaConf, open_dict
 from torch.utils.data import DataLoader
 from tqdm.auto import tqdm
 
-from roadsfm.checkpoint import check_compatible, load_checkpoint
 from roadsfm.data.dataset import FrameTupleDataset
 from roadsfm.data.io import read_image, read_mask, read_velodyne
 from roadsfm.data.kitti.depth import eigen_gt_depth
 from roadsfm.data.kitti.odometry import KittiOdometryLayout
 from roadsfm.data.kitti.raw import KittiRawLayout
 from roadsfm.data.splits import SplitEntry
-from roadsfm.geometry import plane_homography, resize_intrinsics
+from roadsfm.geometry import plane_homography
+from roadsfm.inference import Predictor, load_model, log_contradictions
 
 from . import report
 from .baselines import OrbVisualOdometry, estimate_road_homography
@@ -46,29 +47,40 @@ KITTI_VO_SEQUENCES = ("09", "10")
 
 
 # ---------------------------------------------------------------------------- model
-def load_model(ckpt_path: str | Path, camera_height: float | None = None):
-    """Rebuild the RoadSfMModule a checkpoint was trained with (its stored config) and load its weights."""
-    checkpoint = load_checkpoint(ckpt_path)
-    config = checkpoint.get("roadsfm_config")
-    if config is None:
-        raise ValueError(
-            f"checkpoint {ckpt_path} carries no roadsfm_config: it was not written by this project's train.py"
-        )
-    cfg = OmegaConf.create(config)
-    model = hydra.utils.instantiate(cfg.model, loss=cfg.loss, optimizer=None, scheduler=None)
-    check_compatible(model, checkpoint, ckpt_path)
-    model.load_state_dict(checkpoint["state_dict"])
-    if camera_height is not None:
-        model.camera_height = float(camera_height)
-    return model.eval()
+# checkpoint values a user may set in the eval config: (eval config key, ModelSpec field)
+CHECKPOINT_KEYS = (("data.height", "height"), ("data.width", "width"), ("camera_height", "camera_height"),
+                   ("normal_prior", "normal_prior"))
 
 
-def _homography_to_native(H: np.ndarray, native: tuple[int, int], work: tuple[int, int]) -> np.ndarray:
-    """A homography between working-resolution pixels expressed between native pixels (DESIGN.md resize rule)."""
-    (h0, w0), (h, w) = native, work
-    sx, sy = w / w0, h / h0
-    A = np.array([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5], [0.0, 0.0, 1.0]])
-    return np.linalg.inv(A) @ H @ A
+def _explicit_overrides() -> set[str]:
+    """Config keys set on the command line (Hydra's task overrides), e.g. {'data.height', 'camera_height'}."""
+    from hydra.core.hydra_config import HydraConfig
+
+    if not HydraConfig.initialized():
+        return set()
+    return {o.split("=", 1)[0].lstrip("+~") for o in HydraConfig.get().overrides.task}
+
+
+def load_predictor(cfg: DictConfig, ckpt_path: str, explicit: set[str]) -> Predictor:
+    """The Predictor of a checkpoint on cfg.device / cfg.precision. The working resolution, camera height and
+    normal prior come from the checkpoint; a command-line value that contradicts it wins and is logged, and
+    cfg is set to the checkpoint's values otherwise (so that the data is read at the model's resolution)."""
+    model, spec = load_model(ckpt_path, cfg.device)
+    given = {field: OmegaConf.select(cfg, key) for key, field in CHECKPOINT_KEYS if key in explicit}
+    given = {k: (OmegaConf.to_container(v) if OmegaConf.is_config(v) else v) for k, v in given.items()}
+    log_contradictions(spec, given, "the evaluate command line")
+    size = spec.size
+    if size is None:
+        size = (int(cfg.data.height), int(cfg.data.width))
+        log.warning("checkpoint %s does not record its working resolution: evaluating at data.height=%d data.width=%d "
+                    "(set them to the training resolution)", ckpt_path, *size)
+    with open_dict(cfg):
+        for key, field in (("data.height", "height"), ("data.width", "width")):
+            if key not in explicit and getattr(spec, field) is not None:
+                OmegaConf.update(cfg, key, getattr(spec, field))
+    spec = dataclasses.replace(spec, height=int(cfg.data.height), width=int(cfg.data.width))
+    height = float(cfg.camera_height) if "camera_height" in explicit else None
+    return Predictor(model, spec, device=cfg.device, precision=str(cfg.precision), camera_height=height)
 
 
 # ---------------------------------------------------------------------------- sequence pass
@@ -98,31 +110,30 @@ def _sequence_dataset(layout, seq: str, frames: list[int], size, load_depth: boo
     )
 
 
-def predict_sequence(model, layout, seq: str, frames: list[int], size, batch_size: int, precision: str,
+def predict_sequence(predictor: Predictor, layout, seq: str, frames: list[int], batch_size: int,
                      gt_depth_fn=None, keep_examples: int = 3, progress: bool = True) -> SequencePrediction:
-    """Run `model` over consecutive pairs (t-1, t) of `frames` (t >= 1) and score depth on the fly."""
-    dataset = _sequence_dataset(layout, seq, frames, size, load_depth=False)
+    """Run the predictor over consecutive pairs (t-1, t) of `frames` (t >= 1) and score depth on the fly."""
+    dataset = _sequence_dataset(layout, seq, frames, predictor.size, load_depth=False)
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=0)
-    native = None
+    # H_{t->t-1} between native pixels straight from the native K (the working K is its resized copy)
+    K_native = torch.as_tensor(layout.intrinsics(seq, "l"), dtype=torch.float32, device=predictor.device)
     rel, normals, heights = [], [], []
     pred = SequencePrediction(frames=list(frames), rel_poses=np.zeros((0, 4, 4)), normals=None, heights=None)
-    autocast = torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16")
     bar = tqdm(total=len(dataset), desc=f"sequence {seq}", disable=not progress, leave=False)
     for batch in loader:
-        with autocast:
-            out = model.predict(batch["image"][:, 0], batch["image"][:, 1], source_before_target=True)
+        images = batch["image"].to(predictor.device)
+        b = images.shape[0]
+        out = {k: (v.cpu() if torch.is_tensor(v) else v)
+               for k, v in predictor.infer(images[:, 0], images[:, 1], K_native.expand(b, 3, 3)).items()}
         rel.append(out["s_T_t"].double().numpy())
         if out["normal"] is not None:
             normals.append(out["normal"].double().numpy())
             heights.append(out["height"].double().numpy())
-            H = plane_homography(batch["K"].double(), out["s_T_t"].double(), out["normal"].double(), out["height"].double())
-        for k in range(batch["image"].shape[0]):
+        for k in range(b):
             index = int(batch["index"][k])
             frame = frames[index]
-            if native is None:
-                native = read_image(layout.image_path(seq, frame, "l")).shape[:2]
-            if out["normal"] is not None:
-                pred.homographies[frame] = _homography_to_native(H[k].numpy(), native, size)
+            if out["H"] is not None:
+                pred.homographies[frame] = out["H"][k].double().numpy()
             if gt_depth_fn is not None:
                 gt = gt_depth_fn(seq, frame)
                 if gt is not None:
@@ -130,7 +141,7 @@ def predict_sequence(model, layout, seq: str, frames: list[int], size, batch_siz
                     if len(pred.depth_examples) < keep_examples and index % max(len(frames) // keep_examples, 1) == 0:
                         image = (batch["image"][k, 0].permute(1, 2, 0).numpy() * 255).astype(np.uint8)
                         pred.depth_examples.append((image, out["depth"][k, 0].float().numpy()))
-        bar.update(batch["image"].shape[0])
+        bar.update(b)
     bar.close()
     pred.rel_poses = np.concatenate(rel)
     if normals:
@@ -243,8 +254,12 @@ def evaluate(cfg: DictConfig) -> dict:
     if cfg.precision not in (32, "32", "bf16"):
         raise ValueError(f"precision must be 32 or bf16, got {cfg.precision!r}")
     torch.manual_seed(int(cfg.seed))
-    model = load_model(cfg.ckpt_path, cfg.camera_height) if cfg.get("ckpt_path") else None
-    ablation = load_model(cfg.ablation_ckpt_path, cfg.camera_height) if cfg.get("ablation_ckpt_path") else None
+    explicit = _explicit_overrides()
+    model = load_predictor(cfg, cfg.ckpt_path, explicit) if cfg.get("ckpt_path") else None
+    ablation = load_predictor(cfg, cfg.ablation_ckpt_path, explicit) if cfg.get("ablation_ckpt_path") else None
+    if model is not None and ablation is not None and ablation.size != model.size:
+        raise ValueError(f"the ablation {cfg.ablation_ckpt_path} was trained at {ablation.size}, "
+                         f"ours {cfg.ckpt_path} at {model.size}: evaluate them at one resolution")
     if model is None:
         log.info("no ckpt_path: evaluating the classical baselines alone")
     data = EvaluationData(hydra.utils.instantiate(cfg.data), cfg)
@@ -281,7 +296,7 @@ def _evaluate_sequence(seq, model, ablation, data, cfg, metrics, figures, out_di
     for name, net in (("ours", model), ("monodepth2", ablation)):
         if net is not None:
             preds[name] = predict_sequence(
-                net, data.layout, seq, frames[1:], data.size, int(cfg.batch_size), precision,
+                net, data.layout, seq, frames[1:], int(cfg.batch_size),
                 gt_depth_fn=data.gt_depth if (want_depth and name == "ours") else None, progress=progress,
             )
     # depth: accumulated over all test sequences
@@ -295,7 +310,7 @@ def _evaluate_sequence(seq, model, ablation, data, cfg, metrics, figures, out_di
     if "homography" in wanted:
         _evaluate_homography(seq, preds.get("ours"), data, frames, gt_poses, gt_planes, K_native, cfg, metrics, figures, out_dir, progress)
     if "ground" in wanted and "ours" in preds and preds["ours"].normals is not None:
-        prior = model.ground_net.normal_prior.double().cpu().numpy()
+        prior = np.asarray(model.spec.normal_prior, dtype=np.float64)
         _evaluate_ground(seq, preds["ours"], prior, data, gt_planes, K_native, metrics, figures, out_dir)
 
 
@@ -501,10 +516,8 @@ def _evaluate_raw(model, data, cfg, metrics, figures, out_dir, wanted, precision
     gts, preds = [], []
     examples = []
     loader = DataLoader(dataset, batch_size=int(cfg.batch_size), shuffle=False, num_workers=0)
-    autocast = torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16")
     for batch in tqdm(loader, desc="eigen depth", disable=not progress):
-        with autocast:
-            out = model.predict(batch["image"][:, 0])
+        out = {k: (v.cpu() if torch.is_tensor(v) else v) for k, v in model.infer(batch["image"][:, 0].to(model.device)).items()}
         for k in range(batch["image"].shape[0]):
             e = dataset.entries[int(batch["index"][k])]
             gt = eigen_gt_depth(data.layout.calib(e.folder, e.side), read_velodyne(data.layout.velodyne_path(e.folder, e.frame)),
