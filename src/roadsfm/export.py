@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import logging
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -51,12 +52,16 @@ def _inputs(name: str, frames: torch.Tensor) -> tuple[torch.Tensor, ...]:
     return (frames,)
 
 
-def export_graphs(predictor: Predictor, fmt: str, out_dir: Path, opset: int = MIN_OPSET) -> dict[str, Path]:
-    """Write each graph to out_dir/<name>.onnx or <name>.pt (atomically); returns their paths."""
+def _check_format(fmt: str, opset: int) -> None:
     if fmt not in FORMATS:
         raise ValueError(f"format must be one of {FORMATS}, got {fmt!r}")
     if fmt == "onnx" and int(opset) < MIN_OPSET:
         raise ValueError(f"opset must be >= {MIN_OPSET}, got {opset}")
+
+
+def export_graphs(predictor: Predictor, fmt: str, out_dir: Path, opset: int = MIN_OPSET) -> dict[str, Path]:
+    """Write each graph to out_dir/<name>.onnx or <name>.pt (atomically); returns their paths."""
+    _check_format(fmt, opset)
     h, w = predictor.size
     example = torch.rand(2, 3, h, w, generator=torch.Generator().manual_seed(0))
     written = {}
@@ -64,7 +69,9 @@ def export_graphs(predictor: Predictor, fmt: str, out_dir: Path, opset: int = MI
         module = module.float().eval().to(torch.device("cpu"))
         args = _inputs(name, example)
         path = out_dir / f"{name}.{'onnx' if fmt == 'onnx' else 'pt'}"
-        with atomic_path(path, suffix=path.suffix) as tmp, torch.no_grad():
+        with atomic_path(path, suffix=path.suffix) as tmp, torch.no_grad(), warnings.catch_warnings():
+            # the tracer flags every Python-side shape check; the graphs are traced at a fixed H, W anyway
+            warnings.simplefilter("ignore", torch.jit.TracerWarning)
             if fmt == "onnx":
                 dynamic = {n: {0: "batch"} for n in inputs + outputs}
                 torch.onnx.export(module, args, str(tmp), input_names=inputs, output_names=outputs,
@@ -105,7 +112,7 @@ def load_frames(paths, size: tuple[int, int]) -> torch.Tensor:
     paths = [Path(p) for p in paths]
     if len(paths) < 2:
         raise ValueError(f"check_images needs at least 2 frames (the pose graph takes a pair), got {len(paths)}")
-    images = [torch.from_numpy(read_image(p)).permute(2, 0, 1).float().div(255.0) for p in paths]
+    images = [torch.from_numpy(np.array(read_image(p))).permute(2, 0, 1).float().div(255.0) for p in paths]
     shapes = {tuple(i.shape) for i in images}
     if len(shapes) != 1:
         raise ValueError(f"check_images must have one size, got {sorted(shapes)} for {[str(p) for p in paths]}")
@@ -119,6 +126,7 @@ def export(cfg: DictConfig) -> dict:
         raise ValueError("ckpt_path is not set: give ckpt_path=PATH of a checkpoint written by train.py")
     from roadsfm.prediction import check_writable
 
+    _check_format(str(cfg.format), int(cfg.opset))
     out_dir = check_writable(Path(str(cfg.out)))
     predictor = Predictor.from_checkpoint(cfg.ckpt_path, device="cpu", precision="32")
     paths = export_graphs(predictor, str(cfg.format), out_dir, int(cfg.opset))

@@ -23,7 +23,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from roadsfm.atomic import atomic_path, atomic_write_text
-from roadsfm.data.io import DEPTH_PNG_SCALE, DatasetError, write_depth_png
+from roadsfm.data.io import DEPTH_PNG_SCALE, DatasetError, image_size, write_depth_png
 from roadsfm.evaluation.odometry import write_pose_file
 from roadsfm.geometry import backproject, resize_intrinsics
 from roadsfm.geometry.bev import BevGrid
@@ -207,13 +207,15 @@ def _explicit_overrides() -> set[str]:
     return {o.split("=", 1)[0].lstrip("+~") for o in HydraConfig.get().overrides.task}
 
 
+def _given_intrinsics(cfg: DictConfig) -> tuple[np.ndarray, str] | None:
+    value = cfg.get("intrinsics")
+    return parse_intrinsics(OmegaConf.to_container(value) if OmegaConf.is_config(value) else value)
+
+
 def resolve_intrinsics(cfg: DictConfig, source, predictor: Predictor, size: tuple[int, int]) -> tuple[np.ndarray, str]:
     """K (3, 3) at the input's native size (H, W): intrinsics=, else the input's calib, else the checkpoint's
     K rescaled (with a warning)."""
-    value = cfg.get("intrinsics")
-    if OmegaConf.is_config(value):
-        value = OmegaConf.to_container(value)
-    given = parse_intrinsics(value)
+    given = _given_intrinsics(cfg)
     if given is not None:
         K, where = given
     elif source.intrinsics is not None:
@@ -236,6 +238,9 @@ def predict(cfg: DictConfig) -> dict:
         raise ValueError("ckpt_path is not set: give ckpt_path=PATH of a checkpoint written by train.py")
     out_dir = check_writable(Path(str(cfg.output_dir)))
     source = open_source(cfg.input, int(cfg.stride), int(cfg.max_frames) if cfg.get("max_frames") else None)
+    given = _given_intrinsics(cfg)  # a malformed value fails before the model is loaded
+    if given is not None and source.paths is not None:
+        check_intrinsics_fit(given[0], image_size(source.paths[0]), given[1])
     explicit = _explicit_overrides()
     camera_height = float(cfg.camera_height) if cfg.get("camera_height") is not None else None
     predictor = Predictor.from_checkpoint(cfg.ckpt_path, device=cfg.device, precision=str(cfg.precision),

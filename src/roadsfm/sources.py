@@ -181,6 +181,13 @@ def open_source(spec: str | os.PathLike, stride: int = 1, max_frames: int | None
     path = Path(spec).expanduser()
     source = _open(path, str(spec))
     source.stride, source.max_frames = stride, max_frames
+    if source.paths is not None:  # one size for all, from the headers: an error now rather than mid-run
+        used = source.paths[::stride][:max_frames]
+        size = image_size(used[0])
+        for p in used[1:]:
+            if (other := image_size(p)) != size:
+                raise DatasetError(f"image {p} is {other[1]}x{other[0]}, but the sequence's first frame ({used[0]}) is "
+                                   f"{size[1]}x{size[0]}: one input holds one size")
     return source
 
 

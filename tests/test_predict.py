@@ -1,0 +1,262 @@
+"""predict.py through the real predict config on real KITTI frames: output conventions, the Python API, bad input."""
+
+from __future__ import annotations
+
+import json
+import logging
+import shutil
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+from train_helpers import compose_config
+
+from roadsfm.data.io import DatasetError, read_depth_png, read_image
+from roadsfm.data.kitti.calib import read_cam_to_cam, read_odometry_calib
+from roadsfm.evaluation.odometry import read_pose_file
+from roadsfm.geometry import plane_homography
+from roadsfm.geometry.bev import BevGrid
+from roadsfm.inference import Predictor
+from roadsfm.prediction import predict
+from roadsfm.visualize import colorize
+
+FIXTURES = Path(__file__).parent / "fixtures" / "kitti"
+RAW_DRIVE = FIXTURES / "raw" / "2011_09_26" / "2011_09_26_drive_unknown_sync"
+RAW_FRAMES = sorted((RAW_DRIVE / "image_02" / "data").glob("*.png"))
+ODOMETRY_07 = FIXTURES / "odometry" / "sequences" / "07"
+NATIVE = (375, 1242)  # the raw frames' size (H, W)
+
+
+def raw_K() -> np.ndarray:
+    P, _, _ = read_cam_to_cam(FIXTURES / "raw" / "2011_09_26" / "calib_cam_to_cam.txt", 2)
+    return P[:, :3]
+
+
+def run(ckpt, input_path, out: Path, *extra: str) -> dict:
+    cfg = compose_config("predict", [f"ckpt_path={ckpt}", f"input={input_path}", f"output_dir={out}", *extra], out)
+    return predict(cfg)
+
+
+@pytest.fixture(scope="module")
+def raw_run(trained_checkpoint, tmp_path_factory):
+    """One run over the raw drive folder with every optional output on."""
+    out = tmp_path_factory.mktemp("predict_raw")
+    summary = run(trained_checkpoint, RAW_DRIVE, out, "video=true", "save_npy=true", "cloud.enabled=true")
+    return out, summary
+
+
+def test_depth_pngs_are_kitti_uint16_metres_at_the_native_resolution(raw_run):
+    out, _ = raw_run
+    names = sorted(p.name for p in (out / "depth").glob("*.png"))
+    assert names == ["000000.png", "000001.png", "000002.png"]
+    for name in names:
+        png = np.asarray(Image.open(out / "depth" / name))
+        assert png.dtype == np.uint16 and png.shape == NATIVE
+        metres = np.load(out / "depth" / name.replace(".png", ".npy"))
+        assert metres.dtype == np.float32 and metres.shape == NATIVE
+        # 0.1..100 m times h_c / h_t is never 0 (invalid) nor beyond the format's 256 m
+        assert png.min() > 0 and np.abs(read_depth_png(out / "depth" / name) - metres).max() <= 0.5 / 256 + 1e-6
+
+
+def test_depth_colour_uses_one_fixed_metric_range_for_the_whole_run(raw_run):
+    out, _ = raw_run
+    for name in ("000000", "000002"):
+        metres = np.load(out / "depth" / f"{name}.npy")
+        colour = np.asarray(Image.open(out / "depth_color" / f"{name}.png").convert("RGB"))
+        assert colour.shape == (*NATIVE, 3)
+        assert np.array_equal(colour, colorize(1.0 / metres, "magma", vmin=1.0 / 80.0, vmax=1.0))  # conf default [1, 80] m
+
+
+def test_kitti_poses_are_readable_by_the_project_pose_reader_and_start_at_the_identity(raw_run):
+    out, _ = raw_run
+    poses, frame_ids, indexed = read_pose_file(out / "poses_kitti.txt")
+    assert poses.shape == (3, 4, 4) and not indexed and frame_ids.tolist() == [0, 1, 2]
+    assert np.allclose(poses[0], np.eye(4), atol=1e-9)
+    tum = np.loadtxt(out / "poses_tum.txt")
+    assert tum.shape == (3, 8)
+    assert tum[:, 0] == pytest.approx([0.0, 0.1, 0.2])  # no timestamps.txt in the fixture: index / 10 Hz
+    assert np.allclose(tum[:, 1:4], poses[:, :3, 3], atol=1e-8)
+    from scipy.spatial.transform import Rotation
+
+    assert np.allclose(Rotation.from_quat(tum[:, 4:]).as_matrix(), poses[:, :3, :3], atol=1e-6)
+
+
+def test_planes_and_homographies_follow_the_project_conventions(raw_run):
+    out, _ = raw_run
+    planes = np.loadtxt(out / "planes.txt")
+    assert planes.shape == (3, 4)
+    assert np.linalg.norm(planes[:, :3], axis=1) == pytest.approx(np.ones(3), abs=1e-6)
+    assert (planes[:, 1] < -0.9).all() and ((planes[:, 3] > 1.0) & (planes[:, 3] < 2.5)).all()  # N up, h metres
+    H = np.loadtxt(out / "homographies.txt").reshape(-1, 3, 3)
+    assert H.shape == (2, 3, 3)  # from the second frame on
+    poses, _, _ = read_pose_file(out / "poses_kitti.txt")
+    for t in (1, 2):
+        prev_T_t = np.linalg.solve(poses[t - 1], poses[t])
+        expected = plane_homography(torch.as_tensor(raw_K())[None], torch.as_tensor(prev_T_t)[None],
+                                    torch.as_tensor(planes[t, :3])[None], torch.as_tensor(planes[t, 3:]))[0].numpy()
+        assert np.allclose(H[t - 1] / H[t - 1, 2, 2], expected / expected[2, 2], rtol=1e-4, atol=1e-4)
+
+
+def test_bev_video_and_summary(raw_run):
+    out, summary = raw_run
+    grid = BevGrid()  # conf default: x +-10 m, z 3-40 m, 5 cm a pixel
+    bev = np.asarray(Image.open(out / "bev" / "000001.png"))
+    assert bev.shape == (*grid.size, 3) == (740, 400, 3)
+    # KITTI's lowest image row meets a level road about 6 m ahead (fy h / (H - 1 - cy)): nearer cells are black
+    assert bev[int(grid.row_of(8.0))].any(axis=-1).mean() > 0.5 and not bev[int(grid.row_of(4.0))].any()
+    capture = cv2.VideoCapture(str(out / "video.mp4"))
+    frames = []
+    while (frame := capture.read())[0]:
+        frames.append(frame[1])
+    bev_width = round(400 * NATIVE[0] / 740)
+    assert len(frames) == 3 and frames[0].shape[:2] == (NATIVE[0] // 2 * 2, (2 * NATIVE[1] + bev_width) // 2 * 2)
+    saved = json.loads((out / "summary.json").read_text())
+    assert saved == summary and saved["frames"] == 3
+    assert saved["device"] == "cpu" and saved["precision"] == "32" and saved["model_fps"] > 0 and saved["end_to_end_fps"] > 0
+    assert saved["scale"]["camera_height_m"] == 1.65 and "Ground-CNN" in saved["scale"]["source"]
+    assert saved["intrinsics"]["source"].endswith("calib_cam_to_cam.txt (P_rect_02)")
+    assert saved["working_size"] == [160, 64] and saved["native_size"] == [1242, 375]
+    assert not [p for p in out.rglob(".*")]  # no temporary files left
+
+
+def test_point_clouds_are_metric_coloured_plys_without_flying_pixels(raw_run):
+    plyfile = pytest.importorskip("plyfile")
+    out, _ = raw_run
+    vertex = plyfile.PlyData.read(str(out / "cloud" / "000000.ply"))["vertex"]
+    xyz = np.stack([vertex["x"], vertex["y"], vertex["z"]], axis=1).astype(np.float64)
+    assert 1000 < len(xyz) <= (NATIVE[0] // 2 + 1) * (NATIVE[1] // 2 + 1)  # conf default: every 2nd pixel
+    assert ((xyz[:, 2] > 0) & (xyz[:, 2] <= 80.0)).all()
+    K = raw_K()
+    u = np.rint(K[0, 0] * xyz[:, 0] / xyz[:, 2] + K[0, 2]).astype(int)
+    v = np.rint(K[1, 1] * xyz[:, 1] / xyz[:, 2] + K[1, 2]).astype(int)
+    assert (u % 2 == 0).all() and (v % 2 == 0).all()
+    metres = np.load(out / "depth" / "000000.npy")
+    assert np.allclose(xyz[:, 2], metres[v, u], rtol=1e-5)  # each point sits at its pixel's depth
+    image = read_image(RAW_FRAMES[0])
+    assert np.array_equal(np.stack([vertex["red"], vertex["green"], vertex["blue"]], 1), image[v, u])
+
+
+def test_python_api_gives_what_predict_py_writes(trained_checkpoint, raw_run):
+    out, _ = raw_run
+    predictor = Predictor.from_checkpoint(trained_checkpoint, device="cpu")
+    frames = np.stack([read_image(p) for p in RAW_FRAMES])
+    result = predictor.predict(frames, raw_K())
+    assert result.depth.shape == (3, *NATIVE) and result.rel_poses.shape == (2, 4, 4)
+    assert np.allclose(result.depth[1], np.load(out / "depth" / "000001.npy"), rtol=1e-5)
+    poses, _, _ = read_pose_file(out / "poses_kitti.txt")
+    assert np.allclose(result.poses, poses, atol=1e-7)
+    assert np.allclose(result.homographies.reshape(2, -1), np.loadtxt(out / "homographies.txt"), rtol=1e-5, atol=1e-8)
+    bf16 = Predictor(predictor.model, predictor.spec, device="cpu", precision="bf16")
+    work = predictor.to_working(torch.from_numpy(frames[:1]).permute(0, 3, 1, 2).float() / 255)
+    relative = (bf16.infer(work)["depth"] / predictor.infer(work)["depth"] - 1).abs()
+    assert 0 < float(relative.max()) < 0.05  # the networks ran in bf16: close, but not bit-equal
+
+
+def test_video_input_gives_timestamps_from_the_video_and_a_video_by_default(trained_checkpoint, tmp_path):
+    video = tmp_path / "drive.mp4"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"mp4v"), 10.0, (NATIVE[1] // 2 * 2, NATIVE[0] // 2 * 2))
+    for path in RAW_FRAMES:
+        writer.write(cv2.imread(str(path))[: NATIVE[0] // 2 * 2, : NATIVE[1] // 2 * 2])
+    writer.release()
+    K = raw_K()
+    out = tmp_path / "out"
+    summary = run(trained_checkpoint, video, out, f"intrinsics=[{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}]", "stride=2")
+    assert summary["frames"] == 2 and summary["input_kind"] == "video"
+    assert sorted(p.name for p in (out / "depth").glob("*.png")) == ["000000.png", "000002.png"]  # input indices
+    assert np.loadtxt(out / "poses_tum.txt")[:, 0] == pytest.approx([0.0, 0.2])
+    assert (out / "video.mp4").stat().st_size > 0
+
+
+def test_kitti_odometry_folder_takes_its_calibration_and_times(trained_checkpoint, tmp_path):
+    summary = run(trained_checkpoint, ODOMETRY_07, tmp_path, "max_frames=2")
+    assert summary["frames"] == 2 and summary["input_kind"] == "kitti_odometry"
+    assert np.allclose(summary["intrinsics"]["K"], read_odometry_calib(ODOMETRY_07 / "calib.txt").K(0))  # grayscale: P0
+    assert np.loadtxt(tmp_path / "poses_tum.txt")[:, 0] == pytest.approx([0.0, 0.1038752], abs=1e-6)
+    assert not (tmp_path / "video.mp4").exists()
+
+
+def test_plain_folder_without_intrinsics_rescales_the_checkpoints_camera_with_a_warning(trained_checkpoint, tmp_path, caplog):
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    for path in RAW_FRAMES[:2]:
+        shutil.copy(path, folder / path.name)
+    with caplog.at_level(logging.WARNING, logger="roadsfm.prediction"):
+        summary = run(trained_checkpoint, folder, tmp_path / "out")
+    assert "no intrinsics given" in caplog.text and "rescaled from 160x64 to 1242x375" in caplog.text
+    K = np.asarray(summary["intrinsics"]["K"])
+    assert K[0, 0] == pytest.approx(92.8 * 1242 / 160, rel=1e-4)  # the tiny world's fx at 160 px, rescaled
+
+
+# ---------------------------------------------------------------------------- bad input
+def test_unreadable_or_truncated_video_is_named(trained_checkpoint, tmp_path):
+    video = tmp_path / "cut.mp4"
+    video.write_bytes(b"\x00\x00\x00\x18ftypmp42" + bytes(200))  # a header and nothing behind it
+    with pytest.raises(DatasetError, match=r"video .*cut.mp4 cannot be opened"):
+        run(trained_checkpoint, video, tmp_path / "out")
+
+
+def test_empty_folder_is_named(trained_checkpoint, tmp_path):
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(DatasetError, match=r"input folder .*empty holds no images"):
+        run(trained_checkpoint, tmp_path / "empty", tmp_path / "out")
+
+
+def test_images_of_different_sizes_are_named(trained_checkpoint, tmp_path):
+    folder = tmp_path / "mixed"
+    folder.mkdir()
+    shutil.copy(RAW_FRAMES[0], folder / "a.png")
+    Image.fromarray(read_image(RAW_FRAMES[1])[:300, :1000]).save(folder / "b.png")
+    with pytest.raises(DatasetError, match=r"image .*b.png is 1000x300, but the sequence's first frame \(.*a.png\) is 1242x375"):
+        run(trained_checkpoint, folder, tmp_path / "out")
+    assert not (tmp_path / "out" / "poses_kitti.txt").exists()  # a failed run writes no partial tables
+
+
+@pytest.mark.parametrize(
+    ("value", "message"),
+    [
+        ("[721.5,721.5,609.6]", r"intrinsics must be a KITTI calib file or \[fx, fy, cx, cy\]"),
+        ("[721.5,-1,609.6,172.9]", "need fx, fy > 0"),
+        ("[721.5,721.5,2400,172.9]", "outside the 1242x375 input"),
+        ("/nonexistent/calib.txt", "intrinsics file /nonexistent/calib.txt does not exist"),
+    ],
+)
+def test_intrinsics_of_the_wrong_form_are_a_clear_error(trained_checkpoint, tmp_path, value, message):
+    with pytest.raises(DatasetError, match=message):
+        run(trained_checkpoint, RAW_FRAMES[0], tmp_path / "out", f"intrinsics={value}")
+
+
+def test_checkpoint_without_the_project_config_is_named(tmp_path):
+    foreign = tmp_path / "foreign.ckpt"
+    torch.save({"state_dict": {}}, foreign)
+    with pytest.raises(ValueError, match=r"foreign.ckpt carries no roadsfm_config"):
+        run(foreign, RAW_FRAMES[0], tmp_path / "out")
+
+
+def test_output_folder_that_cannot_be_written_is_named(trained_checkpoint, tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    with pytest.raises(OSError, match=r"output_dir .*file/out cannot be written"):
+        run(trained_checkpoint, RAW_FRAMES[0], blocker / "out")
+
+
+def test_an_interrupted_run_leaves_only_whole_files(trained_checkpoint, tmp_path, monkeypatch):
+    from roadsfm import prediction
+
+    original = prediction.RunWriter.frame
+
+    def frame(self, prediction_, index, timestamp):
+        if index == 1:
+            raise KeyboardInterrupt
+        original(self, prediction_, index, timestamp)
+
+    monkeypatch.setattr(prediction.RunWriter, "frame", frame)
+    out = tmp_path / "out"
+    with pytest.raises(KeyboardInterrupt):
+        run(trained_checkpoint, RAW_DRIVE, out, "video=true")
+    assert not [p for p in out.rglob(".*")]  # no temporary file survives
+    assert not (out / "video.mp4").exists() and not (out / "summary.json").exists()
+    assert [p.name for p in (out / "depth").iterdir()] == ["000000.png"]
+    assert read_depth_png(out / "depth" / "000000.png").shape == NATIVE
