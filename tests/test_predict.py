@@ -35,8 +35,9 @@ def raw_K() -> np.ndarray:
     return P[:, :3]
 
 
-def run(ckpt, input_path, out: Path, *extra: str) -> dict:
-    cfg = compose_config("predict", [f"ckpt_path={ckpt}", f"input={input_path}", f"output_dir={out}", *extra], out)
+def run(ckpt, input_path, out: Path, *extra: str, run_dir: Path | None = None) -> dict:
+    """predict.py's job writing into `out` (Hydra's run folder: run_dir, else out)."""
+    cfg = compose_config("predict", [f"ckpt_path={ckpt}", f"input={input_path}", f"output_dir={out}", *extra], run_dir or out)
     return predict(cfg)
 
 
@@ -239,7 +240,7 @@ def test_output_folder_that_cannot_be_written_is_named(trained_checkpoint, tmp_p
     blocker = tmp_path / "file"
     blocker.write_text("not a folder")
     with pytest.raises(OSError, match=r"output_dir .*file/out cannot be written"):
-        run(trained_checkpoint, RAW_FRAMES[0], blocker / "out")
+        run(trained_checkpoint, RAW_FRAMES[0], blocker / "out", run_dir=tmp_path / "run")
 
 
 def test_an_interrupted_run_leaves_only_whole_files(trained_checkpoint, tmp_path, monkeypatch):

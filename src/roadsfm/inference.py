@@ -77,6 +77,17 @@ class ModelSpec:
         )
 
 
+def resolve_device(device: str | torch.device) -> torch.device:
+    """torch.device of a `device` setting, with a clear error for a CUDA device this machine does not have."""
+    try:
+        resolved = torch.device(device)
+    except RuntimeError as exc:
+        raise ValueError(f"device={device!r} is not a device torch knows (cpu, cuda, cuda:N): {exc}") from exc
+    if resolved.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device={device} was asked for, but torch sees no CUDA device here")
+    return resolved
+
+
 def load_model(path: str | os.PathLike, device: str | torch.device = "cpu"):
     """(RoadSfMModule in eval mode on `device`, ModelSpec) of a checkpoint written by train.py.
 
@@ -86,6 +97,7 @@ def load_model(path: str | os.PathLike, device: str | torch.device = "cpu"):
     import hydra
     from omegaconf import OmegaConf
 
+    device = resolve_device(device)
     checkpoint = load_checkpoint(path)
     spec = ModelSpec.from_checkpoint(checkpoint, path)
     config = OmegaConf.create(checkpoint["roadsfm_config"])
@@ -233,9 +245,7 @@ class Predictor:
         precision = str(precision)
         if precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
-        self.device = torch.device(device)
-        if self.device.type == "cuda" and not torch.cuda.is_available():
-            raise ValueError(f"device={device} was asked for, but torch sees no CUDA device here")
+        self.device = resolve_device(device)
         if spec.size is None:
             raise ValueError("the checkpoint does not record its working resolution: pass a ModelSpec with height and width")
         self.spec = spec
