@@ -12,7 +12,7 @@
 #     (0.5 m a unit) over the angles (0.005 rad a unit), so that a scale mismatch between depth
 #     and translation is taken up by h_t (as the scale step intends) rather than by tilting the plane.
 # Evaluate it with
-#   python evaluate.py ckpt_path=logs/train_quickstart/runs/<run>/checkpoints/last.ckpt data.height=96 data.width=320
+#   python evaluate.py ckpt_path=logs/train_quickstart/runs/<run>/checkpoints/last.ckpt   (the resolution comes from the checkpoint; training prints this command)
 defaults:
   - override /data: synthetic
   - override /trainer: cpu

@@ -201,27 +201,6 @@ class RoadSfMModule(L.LightningModule):
     def _layout(self, image: torch.Tensor) -> torch.Tensor:
         return image.contiguous(memory_format=torch.channels_last) if self.channels_last else image
 
-    @torch.no_grad()
-    def predict(self, target: torch.Tensor, source: torch.Tensor | None = None, source_before_target: bool = True) -> dict:
-        """Inference on target frames (B, 3, H, W) in [0, 1] and optionally their source frames.
-
-        Returns depth (B, 1, H, W) in metres where a Ground-CNN gives the scale (D * h_c / h_t, whatever
-        the training scale mode), raw_depth (the network's D), normal (B, 3) and height (B,) or None,
-        and s_T_t (B, 4, 4) T_{t->s} when a source is given.
-        """
-        target = self._layout(target)
-        raw = self._full_res_depth(self.depth_net(target)[0], target.shape[-2:])
-        out: dict = {"raw_depth": raw, "normal": None, "height": None, "s_T_t": None}
-        if self.ground_net is not None:
-            ground = self.ground_net(target)
-            out["normal"], out["height"] = ground["normal"].float(), ground["height"].float()
-            out["depth"] = apply_scale(raw, out["height"], self.camera_height, "height")
-        else:
-            out["depth"] = raw
-        if source is not None:
-            out["s_T_t"] = self.pose_net.transform(target, source, source_before_target=source_before_target).float()
-        return out
-
     def _full_res_depth(self, disp: torch.Tensor, size) -> torch.Tensor:
         # Monodepth2 v2: every scale is upsampled to full resolution before warping.
         disp = disp.float()
