@@ -347,6 +347,9 @@ class Predictor:
             if out["s_T_t"] is not None:
                 prev_T_t = out["s_T_t"][0].double().cpu().numpy()
                 world_T_t = world_T_t @ prev_T_t
+                # float32 rotations chained over a long video drift off SO(3): project back (nearest rotation)
+                U, _, Vt = np.linalg.svd(world_T_t[:3, :3])
+                world_T_t[:3, :3] = U @ Vt
             view = None
             if bev is not None and out["normal"] is not None:
                 view = self.bird_eye_view(image, K_native, out["normal"], out["height"], bev)
