@@ -290,8 +290,8 @@ class Predictor:
 
         Returns float32 tensors: raw_depth (B, 1, h, w) in the network's units; depth, metric where a
         Ground-CNN gives the scale (raw_depth h_c / h_t); normal (B, 3), height (B,) (None without a
-        Ground-CNN); s_T_t (B, 4, 4) T_{t->t-1} (None without a source); H (B, 3, 3) H_{t->t-1} for the
-        intrinsics K (B, 3, 3) of the pixels it should map (None without K, a source or a Ground-CNN).
+        Ground-CNN); s_T_t (B, 4, 4) T_{t->t-1} (None without a source); H (B, 3, 3) H_{t->t-1} (float64) for
+        the intrinsics K (B, 3, 3) of the pixels it should map (None without K, a source or a Ground-CNN).
         """
         if target.dim() != 4 or target.shape[1] != 3:
             raise ValueError(f"target must have shape (B, 3, H, W), got {tuple(target.shape)}")
@@ -310,7 +310,8 @@ class Predictor:
         else:
             out["depth"] = out["raw_depth"]
         if K is not None and out["s_T_t"] is not None and out["normal"] is not None:
-            out["H"] = plane_homography(K.to(out["s_T_t"]), out["s_T_t"], out["normal"], out["height"])
+            # in float64: native pixels reach ~1e3, where float32 would round H p by ~1e-4 px
+            out["H"] = plane_homography(K.double(), out["s_T_t"].double(), out["normal"].double(), out["height"].double())
         return out
 
     def to_working(self, image: torch.Tensor) -> torch.Tensor:
@@ -327,7 +328,7 @@ class Predictor:
         K = np.asarray(K, dtype=np.float64)
         if K.shape != (3, 3):
             raise ValueError(f"K must be a (3, 3) matrix, got shape {K.shape}")
-        K_native = torch.as_tensor(K, dtype=torch.float32, device=self.device)[None]
+        K_native = torch.as_tensor(K, dtype=torch.float64, device=self.device)[None]
         previous, world_T_t, native = None, np.eye(4), None
         for index, frame in enumerate(frames):
             image = _to_chw_float(frame, self.device)

@@ -116,7 +116,7 @@ def predict_sequence(predictor: Predictor, layout, seq: str, frames: list[int], 
     dataset = _sequence_dataset(layout, seq, frames, predictor.size, load_depth=False)
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=0)
     # H_{t->t-1} between native pixels straight from the native K (the working K is its resized copy)
-    K_native = torch.as_tensor(layout.intrinsics(seq, "l"), dtype=torch.float32, device=predictor.device)
+    K_native = torch.as_tensor(layout.intrinsics(seq, "l"), dtype=torch.float64, device=predictor.device)
     rel, normals, heights = [], [], []
     pred = SequencePrediction(frames=list(frames), rel_poses=np.zeros((0, 4, 4)), normals=None, heights=None)
     bar = tqdm(total=len(dataset), desc=f"sequence {seq}", disable=not progress, leave=False)
