@@ -150,6 +150,8 @@ def test_python_api_gives_what_predict_py_writes(trained_checkpoint, raw_run):
     poses, _, _ = read_pose_file(out / "poses_kitti.txt")
     assert np.allclose(result.poses, poses, atol=1e-7)
     assert np.allclose(result.homographies.reshape(2, -1), np.loadtxt(out / "homographies.txt"), rtol=1e-5, atol=1e-8)
+    assert result.bev.shape == (3, 740, 400, 3)
+    assert np.array_equal(result.bev[1], np.asarray(Image.open(out / "bev" / "000001.png")))
     bf16 = Predictor(predictor.model, predictor.spec, device="cpu", precision="bf16")
     work = predictor.to_working(torch.from_numpy(frames[:1]).permute(0, 3, 1, 2).float() / 255)
     relative = (bf16.infer(work)["depth"] / predictor.infer(work)["depth"] - 1).abs()

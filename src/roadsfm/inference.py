@@ -70,8 +70,8 @@ class ModelSpec:
         return cls(
             height=data.get("height"),
             width=data.get("width"),
-            camera_height=float(config.get("camera_height", model.get("camera_height", 1.65))),
-            frame_ids=tuple(int(f) for f in (data.get("frame_ids") or model.get("frame_ids") or (0, -1, 1))),
+            camera_height=float(config.get("camera_height", model.get("camera_height"))),
+            frame_ids=tuple(int(f) for f in (data.get("frame_ids") or model["frame_ids"])),
             normal_prior=tuple(float(x) for x in prior) if ground and prior is not None else None,
             K=tuple(tuple(float(x) for x in row) for row in K) if K is not None else None,
         )
@@ -367,9 +367,10 @@ class Predictor:
                 model_s=model_s,
             )
 
-    def predict(self, images, K: np.ndarray, bev: BevGrid | None = None) -> SequencePrediction:
+    def predict(self, images, K: np.ndarray, bev: BevGrid | None = BevGrid()) -> SequencePrediction:
         """Predictions for consecutive frames `images` ((N, H, W, 3) uint8 or (N, 3, H, W) float in [0, 1])
-        with intrinsics K (3, 3) at their size; see SequencePrediction."""
+        with intrinsics K (3, 3) at their size, with bird's-eye views over `bev` (None: none); see
+        SequencePrediction."""
         if len(images) == 0:
             raise ValueError("images holds no frame")
         frames = list(self.stream(images, K, bev))

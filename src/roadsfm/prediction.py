@@ -15,6 +15,7 @@ import os
 import sys
 import tempfile
 import time
+from collections import deque
 from contextlib import ExitStack
 from pathlib import Path
 
@@ -199,14 +200,6 @@ class Progress:
             self.bar.close()
 
 
-def _explicit_overrides() -> set[str]:
-    from hydra.core.hydra_config import HydraConfig
-
-    if not HydraConfig.initialized():
-        return set()
-    return {o.split("=", 1)[0].lstrip("+~") for o in HydraConfig.get().overrides.task}
-
-
 def _given_intrinsics(cfg: DictConfig) -> tuple[np.ndarray, str] | None:
     value = cfg.get("intrinsics")
     return parse_intrinsics(OmegaConf.to_container(value) if OmegaConf.is_config(value) else value)
@@ -241,11 +234,10 @@ def predict(cfg: DictConfig) -> dict:
     given = _given_intrinsics(cfg)  # a malformed value fails before the model is loaded
     if given is not None and source.paths is not None:
         check_intrinsics_fit(given[0], image_size(source.paths[0]), given[1])
-    explicit = _explicit_overrides()
     camera_height = float(cfg.camera_height) if cfg.get("camera_height") is not None else None
     predictor = Predictor.from_checkpoint(cfg.ckpt_path, device=cfg.device, precision=str(cfg.precision),
                                           camera_height=camera_height)
-    if camera_height is not None and "camera_height" in explicit:
+    if camera_height is not None:
         log_contradictions(predictor.spec, {"camera_height": camera_height}, "the predict command line")
     grid = BevGrid(tuple(cfg.bev.x_range), tuple(cfg.bev.z_range), float(cfg.bev.resolution))
     want_video = cfg.get("video")
@@ -259,7 +251,7 @@ def predict(cfg: DictConfig) -> dict:
         raise DatasetError(f"input {source.path} gives no frame")
     size = first.image.shape[:2]
     K, K_source = resolve_intrinsics(cfg, source, predictor, size)
-    timestamps: list[tuple[int, float]] = []
+    timestamps: deque[tuple[int, float]] = deque()  # (input index, time) of the frames in flight: one at a time
 
     def images():
         for frame in itertools.chain([first], frames):
@@ -270,14 +262,15 @@ def predict(cfg: DictConfig) -> dict:
     start = time.perf_counter()
     model_s = 0.0
     n = 0
-    heights = []
+    heights = np.array([np.inf, -np.inf, 0.0])  # running min, max and sum of the Ground-CNN's h_t
     with RunWriter(out_dir, cfg, K, fps if want_video else None) as writer:
         for prediction in predictor.stream(images(), K, grid):
-            index, timestamp = timestamps[prediction.index]
+            index, timestamp = timestamps.popleft()
             writer.frame(prediction, index, timestamp)
             model_s += prediction.model_s
             if prediction.height is not None:
-                heights.append(prediction.height)
+                h = prediction.height
+                heights = np.array([min(heights[0], h), max(heights[1], h), heights[2] + h])
             n += 1
             progress.update()
     progress.close()
@@ -298,9 +291,9 @@ def predict(cfg: DictConfig) -> dict:
             "camera_height_m": predictor.camera_height,
             "source": ("metric depth = network depth x h_c / h_t, with h_c the calibrated camera height and h_t the "
                        "Ground-CNN's predicted height of each frame; translations are in the same metres"
-                       if heights else "no Ground-CNN: depth and poses are in the network's units (no metric scale)"),
-            "ground_cnn_height_m": {"mean": float(np.mean(heights)), "min": float(np.min(heights)),
-                                    "max": float(np.max(heights))} if heights else None,
+                       if predictor.ground is not None else "no Ground-CNN: depth and poses are in the network's units (no metric scale)"),
+            "ground_cnn_height_m": {"mean": float(heights[2] / n), "min": float(heights[0]), "max": float(heights[1])}
+            if predictor.ground is not None else None,
         },
         "outputs": sorted(p.name for p in out_dir.iterdir() if not p.name.startswith(".")),
     }
