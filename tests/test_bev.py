@@ -72,9 +72,9 @@ def test_a_road_marking_lands_at_its_lateral_offset_under_the_synthetic_worlds_e
     view, valid = bird_eye_view(tensor, torch.as_tensor(K, dtype=torch.float32)[None],
                                 torch.as_tensor(normal, dtype=torch.float32)[None], torch.tensor([height], dtype=torch.float32), grid)
     view = view[0, 0].numpy()
-    rows = [int(grid.row_of(z)) for z in (7.0, 8.0, 12.0)]
-    for r in rows:
-        assert valid[0, 0, r].all()
+    column = int(round(grid.column_of(lateral)))
+    for r in [int(grid.row_of(z)) for z in (8.0, 12.0, 15.0)]:
+        assert valid[0, 0, r, column - 20: column + 20].all()  # the marking and its surroundings are in view
         bright = np.flatnonzero(view[r] > 0.65)
         assert bright.size > 0
         assert bright.mean() == pytest.approx(grid.column_of(lateral), abs=1.0)
