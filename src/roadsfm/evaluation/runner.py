@@ -17,7 +17,6 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf, open_dict
 from torch.utils.data import DataLoader
-from tqdm.auto import tqdm
 
 from roadsfm.data.dataset import FrameTupleDataset
 from roadsfm.data.io import read_image, read_mask, read_velodyne
@@ -27,10 +26,11 @@ from roadsfm.data.kitti.raw import KittiRawLayout
 from roadsfm.data.splits import SplitEntry
 from roadsfm.geometry import plane_homography
 from roadsfm.inference import Predictor, load_model, log_contradictions
+from roadsfm.progress import counter, track
 
 from . import report
 from .baselines import OrbVisualOdometry, estimate_road_homography
-from .depth import DEPTH_METRICS, eigen_image_errors, summarise_image_errors
+from .depth import DEPTH_METRICS, eigen_errors_by_mode, summarise_image_errors
 from .ground import ground_normal_errors, plane_from_depth
 from .homography import dense_homography_error
 from roadsfm.atomic import atomic_write_text
@@ -119,7 +119,7 @@ def predict_sequence(predictor: Predictor, layout, seq: str, frames: list[int], 
     K_native = torch.as_tensor(layout.intrinsics(seq, "l"), dtype=torch.float64, device=predictor.device)
     rel, normals, heights = [], [], []
     pred = SequencePrediction(frames=list(frames), rel_poses=np.zeros((0, 4, 4)), normals=None, heights=None)
-    bar = tqdm(total=len(dataset), desc=f"sequence {seq}", disable=not progress, leave=False)
+    bar = counter(len(dataset), f"sequence {seq}", enabled=progress)
     for batch in loader:
         images = batch["image"].to(predictor.device)
         b = images.shape[0]
@@ -154,16 +154,14 @@ def _score_depth(store: dict, gt: np.ndarray, out: dict, k: int, skip_empty: boo
 
     skip_empty: leave out an image with no valid GT pixel in the crop instead of raising.
     """
-    modes = {"median": out["raw_depth"][k, 0]}
-    if out["height"] is not None:
-        modes["height"] = out["depth"][k, 0]
-    for mode, depth in modes.items():
-        try:
-            errors, ratio = eigen_image_errors(gt, depth.float().numpy(), scale_mode=mode)
-        except ValueError:
-            if skip_empty:
-                continue
-            raise
+    metric = out["depth"][k, 0].float().numpy() if out["height"] is not None else None
+    try:
+        scores = eigen_errors_by_mode(gt, out["raw_depth"][k, 0].float().numpy(), metric)
+    except ValueError:
+        if skip_empty:
+            return
+        raise
+    for mode, (errors, ratio) in scores.items():
         store[mode][0].append([errors[m] for m in DEPTH_METRICS])
         store[mode][1].append(ratio)
 
@@ -332,9 +330,9 @@ def _evaluate_vo(seq, preds, data, frames, gt, K_native, metrics, figures, out_d
             result = kitti_odometry_errors(gt, poses, align=align)
             key = f"vo.{seq}.{align}" if name == "ours" else f"vo.{seq}.{name}.{align}"
             set_metric(metrics, key, _vo_entry(result))
-    orb = OrbVisualOdometry(K_native).run(
-        (data.image(seq, f) for f in frames), progress=None
-    )
+    bar = counter(len(frames), f"ORB-VO sequence {seq}", enabled=progress)
+    orb = OrbVisualOdometry(K_native).run((data.image(seq, f) for f in frames), progress=lambda i: bar.update())
+    bar.close()
     trajectories["orb_vo"] = orb.poses
     for align in ("scale", "7dof"):
         set_metric(metrics, f"vo.{seq}.orb_vo.{align}", _vo_entry(kitti_odometry_errors(gt, orb.poses, align=align)))
@@ -376,7 +374,9 @@ def _evaluate_homography(seq, pred, data, frames, gt_poses, gt_planes, K_native,
     if pairs_path.is_file():
         pairs = load_pairs(pairs_path)
     else:
-        pairs = build_homography_pairs(_frame_stream(data, seq, frames))
+        bar = counter(len(frames), f"homography pairs sequence {seq}", enabled=progress)
+        pairs = build_homography_pairs(_frame_stream(data, seq, frames), progress=lambda f: bar.update())
+        bar.close()
         save_pairs(pairs_path, pairs)
     per_pair: dict[str, np.ndarray] = {}
     per_pair_title = "road homography reprojection error on the validation pairs"
@@ -516,7 +516,7 @@ def _evaluate_raw(model, data, cfg, metrics, figures, out_dir, wanted, precision
     gts, preds = [], []
     examples = []
     loader = DataLoader(dataset, batch_size=int(cfg.batch_size), shuffle=False, num_workers=0)
-    for batch in tqdm(loader, desc="eigen depth", disable=not progress):
+    for batch in track(loader, len(dataset), "eigen depth", enabled=progress, size=lambda b: b["image"].shape[0]):
         out = {k: (v.cpu() if torch.is_tensor(v) else v) for k, v in model.infer(batch["image"][:, 0].to(model.device)).items()}
         for k in range(batch["image"].shape[0]):
             e = dataset.entries[int(batch["index"][k])]
