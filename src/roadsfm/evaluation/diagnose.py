@@ -489,12 +489,18 @@ def _datamodule(overrides: Sequence[str], batch_size: int, stage: str):
 def _run_plane(args, parser) -> dict:
     import itertools
 
-    from .runner import load_model
+    from ..inference import load_model, log_contradictions
 
     if not Path(args.ckpt).is_file():
         parser.error(f"checkpoint {args.ckpt} does not exist")
-    model = load_model(args.ckpt)
-    datamodule = _datamodule(args.overrides, args.batch_size, "fit")
+    model, spec = load_model(args.ckpt)
+    # the checkpoint's resolution and frames first: the user's overrides come after and win (logged)
+    from_checkpoint = [f"data.frame_ids=[{','.join(str(f) for f in spec.frame_ids)}]"]
+    from_checkpoint += [f"data.{k}={getattr(spec, k)}" for k in ("height", "width") if getattr(spec, k) is not None]
+    given = {o.split("=", 1)[0].removeprefix("data."): o.split("=", 1)[1] for o in args.overrides
+             if o.split("=", 1)[0] in ("data.height", "data.width")}
+    log_contradictions(spec, {k: int(v) for k, v in given.items()}, "the diagnose command line")
+    datamodule = _datamodule([*from_checkpoint, *args.overrides], args.batch_size, "fit")
     if list(datamodule.frame_ids) != list(model.frame_ids):
         parser.error(f"data frame_ids {list(datamodule.frame_ids)} differ from the checkpoint's {list(model.frame_ids)}")
     loader = datamodule.val_dataloader() if args.split == "val" else datamodule.train_dataloader()
