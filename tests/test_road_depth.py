@@ -150,10 +150,11 @@ def test_bad_loss_options_are_named(option, message):
         LossSettings.from_mapping(option)
 
 
-def test_paper_loss_config_is_the_papers_energy_and_the_default_adds_the_term(tmp_path):
+def test_paper_loss_config_is_the_papers_energy_and_road_depth_adds_the_term(tmp_path):
     paper = compose_config("train", ["loss=paper"], tmp_path / "paper")
-    ours = compose_config("train", [], tmp_path / "ours")
-    assert paper.loss.road_depth == 0.0 and ours.loss.road_depth > 0
+    default = compose_config("train", [], tmp_path / "default")
+    ours = compose_config("train", ["loss=road_depth"], tmp_path / "ours")
+    assert paper.loss.road_depth == 0.0 and default.loss.road_depth == 0.0 and ours.loss.road_depth == 0.03
     strip = ("road_depth",)
     assert {k: v for k, v in paper.loss.items() if k not in strip} == {k: v for k, v in ours.loss.items() if k not in strip}
 
