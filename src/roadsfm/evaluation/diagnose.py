@@ -21,7 +21,7 @@ from kornia.geometry.conversions import axis_angle_to_rotation_matrix, rotation_
 
 from ..atomic import atomic_write_text
 from ..geometry import TILTS, plane_homography, tilt_normals
-from ..losses import homography_loss
+from ..losses import homography_loss, road_depth_loss
 from .ground import ground_normal_errors, normal_angle_deg, normal_tilts_deg
 from .homography import dense_homography_error
 from .odometry import read_pose_file, trajectory_distances
@@ -118,8 +118,6 @@ def valley_landscape(batches: Iterable[Mapping[str, torch.Tensor]], frame_ids: S
     the minimum and where it lies, for each weight w. Batches need image, K, inv_K, road_mask, depth_gt,
     pose_gt and plane_gt (the synthetic world's validation split).
     """
-    from ..losses import road_depth_loss
-
     e_h = np.zeros((len(scales), len(offsets_deg)))
     e_r = np.zeros_like(e_h)
     samples = 0
