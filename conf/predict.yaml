@@ -33,3 +33,6 @@ cloud:
   max_depth: 80.0   # metres
   edge_threshold: 0.05   # a pixel whose depth differs from a neighbour's by more than this fraction is a flying pixel
 progress_every: 25  # without a terminal: a plain progress line every N frames
+rerun:
+  enabled: false    # recording.rrd: a Rerun recording (image, depth, pose, pinhole, trajectory); needs pip install 'roadsfm[viz]'
+  jpeg_quality: 90  # images JPEG-compressed in the recording (null: raw RGB, about 1.4 MB a KITTI frame)

@@ -2,8 +2,8 @@
 
 Per frame (named by its input index NNNNNN): depth/NNNNNN.png (KITTI uint16, metres x 256, 0 = invalid,
 native resolution), depth_color/, bev/, optionally depth/NNNNNN.npy and cloud/NNNNNN.ply. Per run:
-poses_kitti.txt, poses_tum.txt, planes.txt, homographies.txt, video.mp4 and summary.json. Every file is
-written atomically (a temporary file, then a rename), so an interrupted run leaves only whole files.
+poses_kitti.txt, poses_tum.txt, planes.txt, homographies.txt, video.mp4, optionally recording.rrd (Rerun,
+roadsfm.recording) and summary.json. Every file is written atomically (a temporary file, then a rename), so an interrupted run leaves only whole files.
 """
 
 from __future__ import annotations
@@ -29,6 +29,7 @@ from roadsfm.evaluation.odometry import write_pose_file
 from roadsfm.geometry import backproject, resize_intrinsics
 from roadsfm.geometry.bev import BevGrid
 from roadsfm.inference import FramePrediction, Predictor, log_contradictions
+from roadsfm.recording import RerunRecording, check_jpeg_quality, require_rerun
 from roadsfm.sources import DEFAULT_FPS, check_intrinsics_fit, open_source, parse_intrinsics
 from roadsfm.visualize import colorize, write_png
 
@@ -89,8 +90,10 @@ def point_cloud(frame: FramePrediction, K: np.ndarray, stride: int, max_depth: f
 class RunWriter:
     """The files of one prediction run (see the module docstring)."""
 
-    def __init__(self, out_dir: Path, cfg: DictConfig, K: np.ndarray, video_fps: float | None) -> None:
+    def __init__(self, out_dir: Path, cfg: DictConfig, K: np.ndarray, video_fps: float | None,
+                 recording: RerunRecording | None = None) -> None:
         self.out = out_dir
+        self.recording = recording
         self.cfg = cfg
         self.K = K
         self.color_range = tuple(float(x) for x in cfg.depth_color_range)
@@ -107,6 +110,8 @@ class RunWriter:
     def __enter__(self) -> RunWriter:
         if self.video_fps is not None:
             self.video_tmp = self._stack.enter_context(atomic_path(self.out / "video.mp4", suffix=".mp4"))
+        if self.recording is not None:
+            self._stack.enter_context(self.recording)
         return self
 
     def __exit__(self, *exc) -> None:
@@ -125,7 +130,8 @@ class RunWriter:
     def frame(self, frame: FramePrediction, input_index: int, timestamp: float) -> None:
         name = f"{input_index:06d}"
         depth = np.where(np.isfinite(frame.depth), frame.depth, 0.0)
-        write_depth_png(self.out / "depth" / f"{name}.png", np.clip(depth, 0.0, MAX_PNG_DEPTH))
+        depth_png = self.out / "depth" / f"{name}.png"
+        write_depth_png(depth_png, np.clip(depth, 0.0, MAX_PNG_DEPTH))
         color = self.depth_color(frame.depth)
         write_png(self.out / "depth_color" / f"{name}.png", color)
         if self.cfg.get("save_npy"):
@@ -149,6 +155,8 @@ class RunWriter:
             self.homographies.append(" ".join(f"{v:.9e}" for v in frame.H.reshape(-1)))
         if self.video_fps is not None:
             self._video_frame(frame.image, color, frame.bev)
+        if self.recording is not None:
+            self.recording.frame(input_index, timestamp, frame.image, depth_png, T)
 
     def _video_frame(self, image: np.ndarray, color: np.ndarray, bev: np.ndarray | None) -> None:
         import cv2
@@ -229,6 +237,10 @@ def predict(cfg: DictConfig) -> dict:
     """Run predict.py's job; returns the summary written to summary.json."""
     if not cfg.get("ckpt_path"):
         raise ValueError("ckpt_path is not set: give ckpt_path=PATH of a checkpoint written by train.py")
+    rerun_cfg = cfg.get("rerun") or {}
+    if rerun_cfg.get("enabled"):  # a missing SDK or a bad option fails before the model loads
+        require_rerun()
+        jpeg_quality = check_jpeg_quality(rerun_cfg.get("jpeg_quality"))
     out_dir = check_writable(Path(str(cfg.output_dir)))
     source = open_source(cfg.input, int(cfg.stride), int(cfg.max_frames) if cfg.get("max_frames") else None)
     given = _given_intrinsics(cfg)  # a malformed value fails before the model is loaded
@@ -263,7 +275,9 @@ def predict(cfg: DictConfig) -> dict:
     model_s = 0.0
     n = 0
     heights = np.array([np.inf, -np.inf, 0.0])  # running min, max and sum of the Ground-CNN's h_t
-    with RunWriter(out_dir, cfg, K, fps if want_video else None) as writer:
+    recording = (RerunRecording(out_dir / "recording.rrd", K, size, source.has_timestamps, jpeg_quality)
+                 if rerun_cfg.get("enabled") else None)
+    with RunWriter(out_dir, cfg, K, fps if want_video else None, recording) as writer:
         for prediction in predictor.stream(images(), K, grid):
             index, timestamp = timestamps.popleft()
             writer.frame(prediction, index, timestamp)

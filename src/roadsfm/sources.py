@@ -52,6 +52,12 @@ class FrameSource:
     stride: int = 1
     max_frames: int | None = None
 
+    @property
+    def has_timestamps(self) -> bool:
+        """Whether frame times come from the input (a video's container, KITTI times.txt / timestamps.txt)
+        rather than index / 10 Hz."""
+        return self.kind == "video" or self.times is not None
+
     def __len__(self) -> int:
         """Frames this source will give (for videos: from the container's header)."""
         if self.paths is not None:
