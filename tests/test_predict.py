@@ -1,4 +1,7 @@
-"""predict.py through the real predict config on real KITTI frames: output conventions, the Python API, bad input."""
+"""predict.py through the real predict config on real KITTI frames: output conventions, the Python API, bad input.
+
+The conventions are checked on 20-frame sequences (tests/fixtures/kitti_20: raw 2011_09_26 colour, odometry 07
+grayscale); the bad-input cases on the byte-exact 3-frame drive (tests/fixtures/kitti)."""
 
 from __future__ import annotations
 
@@ -26,7 +29,11 @@ from roadsfm.visualize import colorize
 FIXTURES = Path(__file__).parent / "fixtures" / "kitti"
 RAW_DRIVE = FIXTURES / "raw" / "2011_09_26" / "2011_09_26_drive_unknown_sync"
 RAW_FRAMES = sorted((RAW_DRIVE / "image_02" / "data").glob("*.png"))
-ODOMETRY_07 = FIXTURES / "odometry" / "sequences" / "07"
+FIXTURES_20 = Path(__file__).parent / "fixtures" / "kitti_20"
+RAW_DRIVE_20 = FIXTURES_20 / "raw" / "2011_09_26" / "2011_09_26_drive_unknown_sync"
+RAW_FRAMES_20 = sorted((RAW_DRIVE_20 / "image_02" / "data").glob("*.jpg"))
+ODOMETRY_07_20 = FIXTURES_20 / "odometry" / "sequences" / "07"
+N = 20  # frames of each kitti_20 sequence
 NATIVE = (375, 1242)  # the raw frames' size (H, W)
 
 
@@ -43,16 +50,17 @@ def run(ckpt, input_path, out: Path, *extra: str, run_dir: Path | None = None) -
 
 @pytest.fixture(scope="module")
 def raw_run(trained_checkpoint, tmp_path_factory):
-    """One run over the raw drive folder with every optional output on."""
+    """One run over the 20-frame raw drive folder with every optional output on."""
+    assert len(RAW_FRAMES_20) == N
     out = tmp_path_factory.mktemp("predict_raw")
-    summary = run(trained_checkpoint, RAW_DRIVE, out, "video=true", "save_npy=true", "cloud.enabled=true")
+    summary = run(trained_checkpoint, RAW_DRIVE_20, out, "video=true", "save_npy=true", "cloud.enabled=true")
     return out, summary
 
 
 def test_depth_pngs_are_kitti_uint16_metres_at_the_native_resolution(raw_run):
     out, _ = raw_run
     names = sorted(p.name for p in (out / "depth").glob("*.png"))
-    assert names == ["000000.png", "000001.png", "000002.png"]
+    assert names == [f"{i:06d}.png" for i in range(N)]  # named by input index
     for name in names:
         png = np.asarray(Image.open(out / "depth" / name))
         assert png.dtype == np.uint16 and png.shape == NATIVE
@@ -64,7 +72,7 @@ def test_depth_pngs_are_kitti_uint16_metres_at_the_native_resolution(raw_run):
 
 def test_depth_colour_uses_one_fixed_metric_range_for_the_whole_run(raw_run):
     out, _ = raw_run
-    for name in ("000000", "000002"):
+    for name in ("000000", "000019"):
         metres = np.load(out / "depth" / f"{name}.npy")
         colour = np.asarray(Image.open(out / "depth_color" / f"{name}.png").convert("RGB"))
         assert colour.shape == (*NATIVE, 3)
@@ -74,11 +82,11 @@ def test_depth_colour_uses_one_fixed_metric_range_for_the_whole_run(raw_run):
 def test_kitti_poses_are_readable_by_the_project_pose_reader_and_start_at_the_identity(raw_run):
     out, _ = raw_run
     poses, frame_ids, indexed = read_pose_file(out / "poses_kitti.txt")
-    assert poses.shape == (3, 4, 4) and not indexed and frame_ids.tolist() == [0, 1, 2]
+    assert poses.shape == (N, 4, 4) and not indexed and frame_ids.tolist() == list(range(N))
     assert np.allclose(poses[0], np.eye(4), atol=1e-9)
     tum = np.loadtxt(out / "poses_tum.txt")
-    assert tum.shape == (3, 8)
-    assert tum[:, 0] == pytest.approx([0.0, 0.1, 0.2])  # no timestamps.txt in the fixture: index / 10 Hz
+    assert tum.shape == (N, 8)
+    assert tum[:, 0] == pytest.approx(np.arange(N) / 10.0)  # no timestamps.txt in the fixture: index / 10 Hz
     assert np.allclose(tum[:, 1:4], poses[:, :3, 3], atol=1e-8)
     from scipy.spatial.transform import Rotation
 
@@ -88,13 +96,13 @@ def test_kitti_poses_are_readable_by_the_project_pose_reader_and_start_at_the_id
 def test_planes_and_homographies_follow_the_project_conventions(raw_run):
     out, _ = raw_run
     planes = np.loadtxt(out / "planes.txt")
-    assert planes.shape == (3, 4)
-    assert np.linalg.norm(planes[:, :3], axis=1) == pytest.approx(np.ones(3), abs=1e-6)
+    assert planes.shape == (N, 4)
+    assert np.linalg.norm(planes[:, :3], axis=1) == pytest.approx(np.ones(N), abs=1e-6)
     assert (planes[:, 1] < -0.9).all() and ((planes[:, 3] > 1.0) & (planes[:, 3] < 2.5)).all()  # N up, h metres
     H = np.loadtxt(out / "homographies.txt").reshape(-1, 3, 3)
-    assert H.shape == (2, 3, 3)  # from the second frame on
+    assert H.shape == (N - 1, 3, 3)  # from the second frame on
     poses, _, _ = read_pose_file(out / "poses_kitti.txt")
-    for t in (1, 2):
+    for t in range(1, N):
         prev_T_t = np.linalg.solve(poses[t - 1], poses[t])
         expected = plane_homography(torch.as_tensor(raw_K())[None], torch.as_tensor(prev_T_t)[None],
                                     torch.as_tensor(planes[t, :3])[None], torch.as_tensor(planes[t, 3:]))[0].numpy()
@@ -113,9 +121,9 @@ def test_bev_video_and_summary(raw_run):
     while (frame := capture.read())[0]:
         frames.append(frame[1])
     bev_width = round(400 * NATIVE[0] / 740)
-    assert len(frames) == 3 and frames[0].shape[:2] == (NATIVE[0] // 2 * 2, (2 * NATIVE[1] + bev_width) // 2 * 2)
+    assert len(frames) == N and frames[0].shape[:2] == (NATIVE[0] // 2 * 2, (2 * NATIVE[1] + bev_width) // 2 * 2)
     saved = json.loads((out / "summary.json").read_text())
-    assert saved == summary and saved["frames"] == 3
+    assert saved == summary and saved["frames"] == N
     assert saved["device"] == "cpu" and saved["precision"] == "32" and saved["model_fps"] > 0 and saved["end_to_end_fps"] > 0
     assert saved["scale"]["camera_height_m"] == 1.65 and "Ground-CNN" in saved["scale"]["source"]
     assert saved["intrinsics"]["source"].endswith("calib_cam_to_cam.txt (P_rect_02)")
@@ -136,20 +144,20 @@ def test_point_clouds_are_metric_coloured_plys_without_flying_pixels(raw_run):
     assert (u % 2 == 0).all() and (v % 2 == 0).all()
     metres = np.load(out / "depth" / "000000.npy")
     assert np.allclose(xyz[:, 2], metres[v, u], rtol=1e-5)  # each point sits at its pixel's depth
-    image = read_image(RAW_FRAMES[0])
+    image = read_image(RAW_FRAMES_20[0])
     assert np.array_equal(np.stack([vertex["red"], vertex["green"], vertex["blue"]], 1), image[v, u])
 
 
 def test_python_api_gives_what_predict_py_writes(trained_checkpoint, raw_run):
     out, _ = raw_run
     predictor = Predictor.from_checkpoint(trained_checkpoint, device="cpu")
-    frames = np.stack([read_image(p) for p in RAW_FRAMES])
+    frames = np.stack([read_image(p) for p in RAW_FRAMES_20[:3]])  # each frame depends on itself and its predecessor only
     result = predictor.predict(frames, raw_K())
     assert result.depth.shape == (3, *NATIVE) and result.rel_poses.shape == (2, 4, 4)
     assert np.allclose(result.depth[1], np.load(out / "depth" / "000001.npy"), rtol=1e-5)
     poses, _, _ = read_pose_file(out / "poses_kitti.txt")
-    assert np.allclose(result.poses, poses, atol=1e-7)
-    assert np.allclose(result.homographies.reshape(2, -1), np.loadtxt(out / "homographies.txt"), rtol=1e-5, atol=1e-8)
+    assert np.allclose(result.poses, poses[:3], atol=1e-7)
+    assert np.allclose(result.homographies.reshape(2, -1), np.loadtxt(out / "homographies.txt")[:2], rtol=1e-5, atol=1e-8)
     assert result.bev.shape == (3, 740, 400, 3)
     assert np.array_equal(result.bev[1], np.asarray(Image.open(out / "bev" / "000001.png")))
     bf16 = Predictor(predictor.model, predictor.spec, device="cpu", precision="bf16")
@@ -161,23 +169,32 @@ def test_python_api_gives_what_predict_py_writes(trained_checkpoint, raw_run):
 def test_video_input_gives_timestamps_from_the_video_and_a_video_by_default(trained_checkpoint, tmp_path):
     video = tmp_path / "drive.mp4"
     writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"mp4v"), 10.0, (NATIVE[1] // 2 * 2, NATIVE[0] // 2 * 2))
-    for path in RAW_FRAMES:
+    for path in RAW_FRAMES_20:
         writer.write(cv2.imread(str(path))[: NATIVE[0] // 2 * 2, : NATIVE[1] // 2 * 2])
     writer.release()
     K = raw_K()
     out = tmp_path / "out"
-    summary = run(trained_checkpoint, video, out, f"intrinsics=[{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}]", "stride=2")
-    assert summary["frames"] == 2 and summary["input_kind"] == "video"
-    assert sorted(p.name for p in (out / "depth").glob("*.png")) == ["000000.png", "000002.png"]  # input indices
-    assert np.loadtxt(out / "poses_tum.txt")[:, 0] == pytest.approx([0.0, 0.2])
+    summary = run(trained_checkpoint, video, out, f"intrinsics=[{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}]", "stride=4")
+    assert summary["frames"] == 5 and summary["input_kind"] == "video"
+    used = [0, 4, 8, 12, 16]
+    assert sorted(p.name for p in (out / "depth").glob("*.png")) == [f"{i:06d}.png" for i in used]  # input indices
+    assert read_depth_png(out / "depth" / "000016.png").shape == (NATIVE[0] // 2 * 2, NATIVE[1])
+    assert np.loadtxt(out / "poses_tum.txt")[:, 0] == pytest.approx(np.array(used) / 10.0)  # the video's 10 frames/s
     assert (out / "video.mp4").stat().st_size > 0
 
 
 def test_kitti_odometry_folder_takes_its_calibration_and_times(trained_checkpoint, tmp_path):
-    summary = run(trained_checkpoint, ODOMETRY_07, tmp_path, "max_frames=2")
-    assert summary["frames"] == 2 and summary["input_kind"] == "kitti_odometry"
-    assert np.allclose(summary["intrinsics"]["K"], read_odometry_calib(ODOMETRY_07 / "calib.txt").K(0))  # grayscale: P0
-    assert np.loadtxt(tmp_path / "poses_tum.txt")[:, 0] == pytest.approx([0.0, 0.1038752], abs=1e-6)
+    summary = run(trained_checkpoint, ODOMETRY_07_20, tmp_path)
+    assert summary["frames"] == N and summary["input_kind"] == "kitti_odometry"
+    assert np.allclose(summary["intrinsics"]["K"], read_odometry_calib(ODOMETRY_07_20 / "calib.txt").K(0))  # grayscale: P0
+    tum = np.loadtxt(tmp_path / "poses_tum.txt")
+    assert tum.shape == (N, 8) and tum[1, 0] == pytest.approx(0.1038752, abs=1e-6)
+    assert tum[:, 0] == pytest.approx(np.loadtxt(ODOMETRY_07_20 / "times.txt"), abs=1e-6)
+    poses, _, _ = read_pose_file(tmp_path / "poses_kitti.txt")
+    assert poses.shape == (N, 4, 4)
+    assert np.loadtxt(tmp_path / "planes.txt").shape == (N, 4) and np.loadtxt(tmp_path / "homographies.txt").shape == (N - 1, 9)
+    png = np.asarray(Image.open(tmp_path / "depth" / "000019.png"))
+    assert png.dtype == np.uint16 and png.shape == (370, 1226)  # sequence 07's native size
     assert not (tmp_path / "video.mp4").exists()
 
 
