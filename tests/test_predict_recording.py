@@ -16,7 +16,7 @@ from roadsfm.data.io import read_image
 from roadsfm.data.kitti.calib import read_odometry_calib
 from roadsfm.evaluation.odometry import read_pose_file
 from roadsfm.prediction import predict
-from roadsfm.recording import CAMERA, DEPTH, PINHOLE, RGB, TRAJECTORY
+from roadsfm.recording import CAMERA, DEPTH, PINHOLE, RGB, TRAJECTORY, trajectory_points
 
 ODOMETRY_07 = Path(__file__).parent / "fixtures" / "kitti_20" / "odometry" / "sequences" / "07"
 NATIVE_07 = (370, 1226)  # (H, W)
@@ -102,6 +102,15 @@ def test_pinhole_and_images_are_at_the_native_resolution_with_the_sequences_cali
         rgb = np.asarray(Image.open(io.BytesIO(bytes(tables[f"/{RGB}"]["EncodedImage:blob"][i][0]))).convert("RGB"))
         expected = read_image(ODOMETRY_07 / "image_0" / f"{index:06d}.jpg")
         assert rgb.shape == (*NATIVE_07, 3) and np.abs(rgb.astype(int) - expected).mean() < 2.0  # JPEG, quality 90
+
+
+def test_a_long_trajectory_is_thinned_to_every_power_of_two_th_centre_and_the_latest():
+    centres = np.arange(3 * 2500, dtype=np.float32).reshape(-1, 3)
+    assert np.array_equal(trajectory_points(centres[:1000]), centres[:1000])  # up to 1000: all of them
+    thinned = trajectory_points(centres[:2500])
+    assert len(thinned) == 626 and np.array_equal(thinned[:-1], centres[:2500:4])  # (2500 - 1) / 999 -> every 4th
+    assert np.array_equal(thinned[-1], centres[2499])  # and the latest
+    assert np.array_equal(trajectory_points(centres[:2001]), trajectory_points(centres[:2500])[:501])  # stable as it grows
 
 
 def test_recording_without_the_rerun_sdk_fails_before_anything_runs(tmp_path, monkeypatch):

@@ -6,13 +6,15 @@ Entities (the world frame is the camera frame of frame 0, x right, y down, z for
 - `world/camera/image`: Pinhole, K at the input's native resolution (the resolution of the images below);
 - `world/camera/image/rgb`: the input frame (JPEG-compressed unless `jpeg_quality` is None);
 - `world/camera/image/depth`: the frame's depth/NNNNNN.png as written (KITTI uint16, 256 units a metre);
-- `world/trajectory`: LineStrips3D through the camera centres of all frames so far.
+- `world/trajectory`: LineStrips3D through the camera centres of the frames so far (thinned beyond
+  MAX_TRAJECTORY_POINTS, so that the file grows linearly with the frames).
 Timelines: `frame` (the input index) and, where the input has timestamps (videos, KITTI times.txt /
 timestamps.txt), `time` (seconds from the first frame).
 """
 
 from __future__ import annotations
 
+import logging
 import uuid
 from contextlib import ExitStack
 from pathlib import Path
@@ -21,6 +23,8 @@ import numpy as np
 
 from roadsfm.atomic import atomic_path
 from roadsfm.data.io import DEPTH_PNG_SCALE
+
+log = logging.getLogger(__name__)
 
 # The one version the `[viz]` extra pins (pyproject.toml): the .rrd format changes between Rerun releases.
 RERUN_VERSION = "0.41.0"
@@ -32,6 +36,9 @@ PINHOLE = "world/camera/image"
 RGB = "world/camera/image/rgb"
 DEPTH = "world/camera/image/depth"
 TRAJECTORY = "world/trajectory"
+# The most camera centres one frame's trajectory strip holds (12 kB): the strip is logged whole each frame,
+# so without a cap a 10,000-frame video's strips alone would take 0.6 GB.
+MAX_TRAJECTORY_POINTS = 1000
 
 
 def require_rerun():
@@ -41,6 +48,9 @@ def require_rerun():
     except ImportError as exc:
         raise ImportError(f"rerun.enabled=true (recording.rrd) needs the Rerun SDK, which is not installed: "
                           f"pip install 'roadsfm[viz]' (rerun-sdk=={RERUN_VERSION}), or set rerun.enabled=false") from exc
+    if rerun.__version__ != RERUN_VERSION:
+        log.warning("rerun-sdk %s is installed, roadsfm[viz] pins %s: the recording may fail or open only in a "
+                    "viewer of the installed version", rerun.__version__, RERUN_VERSION)
     return rerun
 
 
@@ -51,6 +61,18 @@ def check_jpeg_quality(jpeg_quality) -> int | None:
     if isinstance(jpeg_quality, bool) or not isinstance(jpeg_quality, int) or not 1 <= jpeg_quality <= 100:
         raise ValueError(f"rerun.jpeg_quality must be an integer 1..100 or null (raw images), got {jpeg_quality!r}")
     return jpeg_quality
+
+
+def trajectory_points(centres: np.ndarray, max_points: int = MAX_TRAJECTORY_POINTS) -> np.ndarray:
+    """The centres (N, 3) a trajectory strip draws: all of them while N <= max_points, else every k-th (k the
+    smallest power of two that keeps at most max_points, so a point once dropped stays dropped and the strip
+    does not flicker as it grows) and always the latest."""
+    n = len(centres)
+    if n <= max_points:
+        return centres
+    step = 1 << int(np.ceil(np.log2((n - 1) / (max_points - 1))))
+    kept = centres[::step]
+    return kept if (n - 1) % step == 0 else np.concatenate([kept, centres[-1:]])
 
 
 class RerunRecording:
@@ -69,7 +91,8 @@ class RerunRecording:
         self.rr = require_rerun()
         self.path = Path(path)
         self.K, self.size, self.with_time = K, tuple(size), with_time
-        self.centres: list[np.ndarray] = []
+        self.centres = np.zeros((0, 3), dtype=np.float32)  # capacity doubles as frames come
+        self.n = 0
         self._stack = ExitStack()
 
     def __enter__(self) -> RerunRecording:
@@ -102,5 +125,8 @@ class RerunRecording:
         stream.log(RGB, rgb.compress(jpeg_quality=self.jpeg_quality) if self.jpeg_quality is not None else rgb)
         stream.log(DEPTH, rr.EncodedDepthImage(blob=Path(depth_png).read_bytes(), media_type=rr.components.MediaType.PNG,
                                                meter=DEPTH_PNG_SCALE))
-        self.centres.append(T[:3, 3].astype(np.float32))
-        stream.log(TRAJECTORY, rr.LineStrips3D([np.stack(self.centres)]))
+        if self.n == len(self.centres):
+            self.centres = np.concatenate([self.centres, np.zeros((max(self.n, 64), 3), dtype=np.float32)])
+        self.centres[self.n] = T[:3, 3]
+        self.n += 1
+        stream.log(TRAJECTORY, rr.LineStrips3D([trajectory_points(self.centres[: self.n])]))
