@@ -28,4 +28,5 @@ log_images_every_n_epochs: 1
 channels_last: true          # NHWC convolutions (oneDNN on CPU, tensor cores on GPU)
 ground_warmup_steps: 0       # optimizer steps with the Ground-CNN held at its initial output (the prior)
 fused_photometric: true      # all scales and sources warped and scored at once (the same numbers as the plain loop)
+ground_unflipped: true       # the Ground-CNN sees flipped training samples mirrored back (a mounting roll stays learnable)
 compile_photometric: true    # torch.compile the fused SSIM + L1 + minimum: faster steps after a one-off compile (~30-80 s)

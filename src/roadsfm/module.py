@@ -48,7 +48,7 @@ class LossSettings:
     automask: bool = True
     # The road depth-plane consistency E_r (losses.road_depth), not in the paper: 0 is the paper's E.
     road_depth: float = 0.0
-    road_depth_routing: str = "plane"  # plane | both | depth: which networks E_r trains
+    road_depth_routing: str = "plane"  # plane | both | depth | split: which networks E_r trains
     road_depth_ramp_steps: int = 0  # the weight rises linearly from 0 over this many optimizer steps
     road_depth_max_m: float = 40.0  # road pixels whose plane-induced depth is beyond this are left out
 
@@ -113,6 +113,12 @@ class RoadSfMModule(L.LightningModule):
             them in one pass that filters the target's SSIM moments once (`geometry.warp_by_depths`,
             `losses.min_reprojection_losses`); False: the plain loop, scale by scale and source by
             source. Both give the same losses and gradients to float rounding (tests/test_fused_losses.py).
+        ground_unflipped: the Ground-CNN sees a horizontally flipped training sample mirrored back, and its
+            plane is mirrored to the flipped sample's camera (n_x -> -n_x, geometry.camera.flip_intrinsics);
+            the depth and pose still train on the flipped images. A camera's mounting roll is one constant
+            for all unflipped frames; seen flipped half the time its sign flips with the image, so under flip
+            augmentation a constant roll offset gets no net gradient. False: the Ground-CNN sees the flipped
+            images as the other networks do.
     """
 
     def __init__(
@@ -131,6 +137,7 @@ class RoadSfMModule(L.LightningModule):
         compile_photometric: bool = False,
         ground_warmup_steps: int = 0,
         fused_photometric: bool = True,
+        ground_unflipped: bool = True,
     ) -> None:
         super().__init__()
         self.loss_settings = LossSettings.from_mapping(loss)
@@ -166,6 +173,7 @@ class RoadSfMModule(L.LightningModule):
         if self.channels_last:
             self.to(memory_format=torch.channels_last)
         self.fused_photometric = bool(fused_photometric)
+        self.ground_unflipped = bool(ground_unflipped)
         self.reprojection_fn = torch.compile(min_reprojection_losses, dynamic=False) if compile_photometric else min_reprojection_losses
         # plain types only: checkpoints must load with torch.load(weights_only=True)
         self.save_hyperparameters(
@@ -183,8 +191,11 @@ class RoadSfMModule(L.LightningModule):
         self.build_config: dict | None = None
 
     # ------------------------------------------------------------------ inference
-    def forward(self, images: torch.Tensor) -> dict[str, torch.Tensor | list[torch.Tensor]]:
+    def forward(self, images: torch.Tensor, flipped: torch.Tensor | None = None) -> dict[str, torch.Tensor | list[torch.Tensor]]:
         """Network outputs for frames (B, F, 3, H, W) in [0, 1], target at index 0 (docs/DESIGN.md).
+
+        flipped: (B,) bool, the samples that were mirrored by flip augmentation (the batch's `flipped`);
+        with ground_unflipped the Ground-CNN sees them mirrored back (None: no sample is mirrored).
 
         Returns disp (4 scales, each at its own resolution), raw_depth (4 full-resolution depths,
         one per scale), depth (the same after the scale step of the loss scale mode),
@@ -201,14 +212,27 @@ class RoadSfMModule(L.LightningModule):
         before = [fid < 0 for fid in self.frame_ids[1:]]
         out: dict = {"disp": disps, "s_T_t": self.pose_net.transforms(target, images[:, 1:], before).float()}
         if self.ground_net is not None:
-            ground = self._ground(target)
-            out["normal"], out["height"] = ground["normal"].float(), ground["height"].float()
+            out["normal"], out["height"] = self._plane(target, flipped)
         else:
             out["normal"] = out["height"] = None
         size = target.shape[-2:]
         out["raw_depth"] = [self._full_res_depth(d, size) for d in disps]
         out["depth"] = [self._scaled(d, out["height"]) for d in out["raw_depth"]]
         return out
+
+    def _plane(self, target: torch.Tensor, flipped: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+        """The Ground-CNN's (normal (B, 3), height (B,)) in each sample's own camera, flipped or not."""
+        mirrored = flipped is not None and self.ground_unflipped and bool(flipped.any())
+        if mirrored:
+            flip = flipped.view(-1, 1, 1, 1).to(target.device)
+            target = torch.where(flip, target.flip(-1), target)
+        ground = self._ground(target)
+        normal, height = ground["normal"].float(), ground["height"].float()
+        if mirrored:
+            sign = torch.ones_like(normal)
+            sign[:, 0] = torch.where(flipped.to(normal.device), -1.0, 1.0)
+            normal = normal * sign
+        return normal, height
 
     def _ground(self, target: torch.Tensor) -> dict[str, torch.Tensor]:
         if not self.holding_ground:
@@ -323,7 +347,7 @@ class RoadSfMModule(L.LightningModule):
 
     # ------------------------------------------------------------------ Lightning hooks
     def training_step(self, batch, batch_idx):
-        out = self(batch["image_aug"])
+        out = self(batch["image_aug"], batch.get("flipped"))
         terms = self.compute_losses(batch, out)
         if not self._check_finite(terms):
             return None

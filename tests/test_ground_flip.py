@@ -1,0 +1,71 @@
+"""The Ground-CNN under flip augmentation (model.ground_unflipped): flipped samples are mirrored back for it."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from roadsfm.models import DepthNet, GroundNet, PoseNet
+from roadsfm.module import RoadSfMModule
+
+ROLL = 1  # the roll residual ds of GroundNet's head output (dr, ds, dh): N = R_x(dr) R_z(ds) N_bar, z the optical axis
+
+
+def _module(unflipped: bool, trained_head: bool = True) -> RoadSfMModule:
+    torch.manual_seed(0)
+    ground = GroundNet(num_layers=18)
+    if trained_head:  # an untrained head returns the prior for any image
+        torch.nn.init.normal_(ground.head[-1].weight, std=0.5)
+    return RoadSfMModule(DepthNet(num_layers=18), PoseNet(num_layers=18), ground, ground_unflipped=unflipped)
+
+
+@pytest.fixture(scope="module")
+def frames():
+    torch.manual_seed(1)
+    return torch.rand(2, 3, 3, 64, 160)
+
+
+def test_a_flipped_sample_gets_the_mirror_of_the_unflipped_samples_plane(frames):
+    model = _module(unflipped=True).eval()
+    mirrored = frames.clone()
+    mirrored[1] = frames[1].flip(-1)
+    with torch.no_grad():
+        plain = model(frames)
+        flipped = model(mirrored, torch.tensor([False, True]))
+    assert torch.equal(flipped["normal"][0], plain["normal"][0])
+    assert abs(float(plain["normal"][1, 0])) > 1e-3  # the test means something only if the roll is not zero
+    assert flipped["normal"][1, 0].item() == pytest.approx(-plain["normal"][1, 0].item(), abs=1e-6)
+    assert flipped["normal"][1, 1:].tolist() == pytest.approx(plain["normal"][1, 1:].tolist(), abs=1e-6)
+    assert flipped["height"].tolist() == pytest.approx(plain["height"].tolist(), abs=1e-6)
+
+
+def test_without_the_option_the_ground_cnn_sees_the_flipped_image(frames):
+    model = _module(unflipped=False).eval()
+    mirrored = frames.clone()
+    mirrored[1] = frames[1].flip(-1)
+    with torch.no_grad():
+        plain = model(frames)
+        flipped = model(mirrored, torch.tensor([False, True]))
+    # the network's own answer on the mirrored image, not the mirror of its answer on the original
+    assert flipped["normal"][1, 0].item() != pytest.approx(-plain["normal"][1, 0].item(), abs=1e-4)
+
+
+@pytest.mark.parametrize("unflipped, net_gradient", [(True, True), (False, False)])
+def test_a_constant_mounting_roll_gets_a_net_gradient_only_when_unflipped(frames, unflipped, net_gradient):
+    """A camera rolled by 0.87 deg (KITTI's mean mounting roll), one sample plain and one flipped, whose true
+    plane's roll changes sign with the flip. From the prior (an untrained head), mirrored back both samples
+    ask the roll bias for the same change; seen flipped their requests cancel and the bias gets none."""
+    model = _module(unflipped=unflipped, trained_head=False).train()
+    images = frames.clone()
+    images[1] = frames[1].flip(-1)
+    roll = torch.tensor(0.87).deg2rad()
+    true_normal = torch.stack([torch.sin(roll), -torch.cos(roll), torch.tensor(0.0)])
+    targets = torch.stack([true_normal, true_normal * torch.tensor([-1.0, 1.0, 1.0])])  # the flipped sample's plane
+    out = model(images, torch.tensor([False, True]))
+    loss = ((out["normal"] - targets) ** 2).sum()
+    loss.backward()
+    grad = model.ground_net.head[-1].bias.grad[ROLL].abs().item()
+    if net_gradient:
+        assert grad > 1e-3
+    else:
+        assert grad < 1e-6
