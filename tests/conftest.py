@@ -1,4 +1,4 @@
-"""Shared test fixtures: offline wandb, two CPU threads, one tiny synthetic world per session."""
+"""Shared test fixtures: offline wandb, two CPU threads (ROADSFM_TEST_THREADS to change), one tiny synthetic world per session."""
 
 import os
 
@@ -9,7 +9,8 @@ os.environ.setdefault("HYDRA_FULL_ERROR", "1")
 import pytest  # noqa: E402
 import torch  # noqa: E402
 
-torch.set_num_threads(2)
+# 1 beside a CPU-heavy job: two threads of a niced process wait on each other at every parallel region
+torch.set_num_threads(int(os.environ.get("ROADSFM_TEST_THREADS", "2")))
 
 from pathlib import Path  # noqa: E402
 

@@ -101,8 +101,7 @@ def test_no_road_pixel_gives_a_reported_zero_that_carries_gradient():
 
 
 @pytest.mark.parametrize(("routing", "depth_grad", "normal_grad", "height_grad"),
-                         [("both", True, True, True), ("plane", False, True, True), ("depth", True, False, False),
-                          ("split", True, True, False)])
+                         [("both", True, True, True), ("plane", False, True, True), ("depth", True, False, False)])
 def test_routing_decides_which_network_the_term_trains(routing, depth_grad, normal_grad, height_grad):
     depth, mask = _road()
     depth = (1.1 * depth).requires_grad_(True)
@@ -112,32 +111,6 @@ def test_routing_decides_which_network_the_term_trains(routing, depth_grad, norm
     assert (depth.grad is not None and float(depth.grad.abs().sum()) > 0) == depth_grad
     assert (height.grad is not None and float(height.grad.abs().sum()) > 1e-7) == height_grad
     assert (normal.grad is not None and float(normal.grad.abs().sum()) > 0) == normal_grad
-
-
-def test_split_routing_sends_a_scale_error_to_the_depth_only():
-    depth, mask = _road()
-    depth = (1.1 * depth).requires_grad_(True)
-    normal, height = NORMAL.clone().requires_grad_(True), HEIGHT.clone().requires_grad_(True)
-    out = road_depth_loss(depth, normal, height, _inv_K(), mask, routing="split")
-    assert float(out.loss) == pytest.approx(math.log(1.1), rel=1e-4)  # all of it is the scale part
-    out.loss.backward()
-    # the plane's tilt is right: no pull on it beyond float rounding at the L1 kink (routing `plane` pulls
-    # the same normal by -8.2 along z, tilting it forward to fit the too-far road)
-    assert float(normal.grad.abs().max()) < 0.02
-    assert float(height.grad.abs().max()) < 1e-6
-    assert float((depth.grad * mask).sum()) > 0  # a step against the gradient brings the depth nearer
-
-
-@pytest.mark.parametrize("tilt", ["pitch", "roll"])
-def test_split_routing_turns_the_plane_to_the_tilt_of_the_roads_depth_whatever_its_scale(tilt):
-    true_normal = tilt_normals(NORMAL, 0.8, tilt)
-    depth, mask = _road(true_normal)
-    for offset in (-1.0, -0.5, 0.5, 1.0):
-        normal = tilt_normals(true_normal, offset, tilt).requires_grad_(True)
-        road_depth_loss(1.3 * depth, normal, HEIGHT, _inv_K(), mask, routing="split").loss.backward()
-        further = tilt_normals(true_normal, offset + 0.01 * math.copysign(1.0, offset), tilt) - normal.detach()
-        # 30 % too far, and still the loss rises as the plane tilts further from the road's own tilt
-        assert float((normal.grad * further).sum()) > 0, offset
 
 
 def test_gradient_moves_the_height_towards_the_depths_plane():
@@ -178,13 +151,13 @@ def test_bad_loss_options_are_named(option, message):
         LossSettings.from_mapping(option)
 
 
-def test_paper_loss_config_is_the_papers_energy_and_road_depth_adds_the_term(tmp_path):
+def test_paper_loss_config_is_the_papers_energy_and_the_default_adds_the_term(tmp_path):
     paper = compose_config("train", ["loss=paper"], tmp_path / "paper")
     default = compose_config("train", [], tmp_path / "default")
-    ours = compose_config("train", ["loss=road_depth"], tmp_path / "ours")
-    assert paper.loss.road_depth == 0.0 and default.loss.road_depth == 0.0 and ours.loss.road_depth == 0.03
+    assert paper.loss.road_depth == 0.0 and default.loss.road_depth == 0.1
+    assert default.loss.road_depth_routing == "depth"
     strip = ("road_depth",)
-    assert {k: v for k, v in paper.loss.items() if k not in strip} == {k: v for k, v in ours.loss.items() if k not in strip}
+    assert {k: v for k, v in paper.loss.items() if k not in strip} == {k: v for k, v in default.loss.items() if k not in strip}
 
 
 def test_module_adds_the_weighted_term_to_the_total_and_ramps_it(tiny_world, tmp_path, monkeypatch):

@@ -1,5 +1,5 @@
-# The paper's E = mu E_p + lambda E_s + xi E_h exactly (Sec. 3.3; weights from Sec. 4), by name: the
-# same as the default group, which keeps the road depth-plane term off.
+# The paper's E = mu E_p + lambda E_s + xi E_h exactly (Sec. 3.3; weights from Sec. 4): the default group
+# without the road depth-plane term.
 defaults:
   - default
   - _self_

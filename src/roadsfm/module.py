@@ -48,7 +48,7 @@ class LossSettings:
     automask: bool = True
     # The road depth-plane consistency E_r (losses.road_depth), not in the paper: 0 is the paper's E.
     road_depth: float = 0.0
-    road_depth_routing: str = "plane"  # plane | both | depth | split: which networks E_r trains
+    road_depth_routing: str = "plane"  # plane | both | depth: which networks E_r trains
     road_depth_ramp_steps: int = 0  # the weight rises linearly from 0 over this many optimizer steps
     road_depth_max_m: float = 40.0  # road pixels whose plane-induced depth is beyond this are left out
 

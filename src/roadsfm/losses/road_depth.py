@@ -22,7 +22,7 @@ import torch
 
 from ..geometry import plane_depth
 
-ROUTINGS = ("both", "plane", "depth", "split")
+ROUTINGS = ("both", "plane", "depth")
 
 
 class RoadDepthLossOutput(NamedTuple):
@@ -95,29 +95,7 @@ def road_depth_loss(
         if sample_valid is not None:
             weight = weight * sample_valid.float().view(b, 1, 1, 1)
         # where the ray misses, G is inf: a finite stand-in keeps the graph free of inf * 0
-        log_depth = torch.log(depth.clamp(min=1e-6))
-        log_induced = torch.log(torch.where(hits, induced, torch.ones_like(induced)))
-        residual = (log_depth - log_induced) * weight
-        if routing == "split":
-            loss = _split_loss(log_depth, log_induced, weight)
-        else:
-            loss = residual.abs().sum() / weight.sum().clamp(min=1.0)
+        residual = torch.log(depth.clamp(min=1e-6)) - torch.log(torch.where(hits, induced, torch.ones_like(induced)))
+        residual = residual * weight
+        loss = residual.abs().sum() / weight.sum().clamp(min=1.0)
     return RoadDepthLossOutput(loss, residual, weight)
-
-
-
-def _split_loss(log_depth: torch.Tensor, log_induced: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
-    """E_r under routing `split`: |mean residual| per image trains the depth, |residual - mean| the normal.
-
-    The residual is log D - log G over the pixels of `weight`. The scale part sees G as a constant, the
-    shape part sees D as one; with one mean per image the height, a per-image constant of log G, drops
-    out of the shape part.
-    """
-    pixels = weight.sum(dim=(1, 2, 3))
-    count = pixels.clamp(min=1.0).view(-1, 1, 1, 1)
-    to_depth = (log_depth - log_induced.detach()) * weight
-    scale = (to_depth.sum(dim=(1, 2, 3), keepdim=True) / count).abs()
-    to_plane = (log_depth.detach() - log_induced) * weight
-    shape = ((to_plane - to_plane.sum(dim=(1, 2, 3), keepdim=True) / count) * weight).abs().sum()
-    images = (pixels > 0).float()
-    return (scale.flatten() * images).sum() / images.sum().clamp(min=1.0) + shape / weight.sum().clamp(min=1.0)
