@@ -25,13 +25,16 @@ def frames():
     return torch.rand(2, 3, 3, 64, 160)
 
 
-def test_a_flipped_sample_gets_the_mirror_of_the_unflipped_samples_plane(frames):
-    model = _module(unflipped=True).eval()
+def _plain_and_flipped(model: RoadSfMModule, frames: torch.Tensor) -> tuple[dict, dict]:
+    """The model's outputs on the frames, and on the frames with sample 1 mirrored (and flagged as flipped)."""
     mirrored = frames.clone()
     mirrored[1] = frames[1].flip(-1)
     with torch.no_grad():
-        plain = model(frames)
-        flipped = model(mirrored, torch.tensor([False, True]))
+        return model(frames), model(mirrored, torch.tensor([False, True]))
+
+
+def test_a_flipped_sample_gets_the_mirror_of_the_unflipped_samples_plane(frames):
+    plain, flipped = _plain_and_flipped(_module(unflipped=True).eval(), frames)
     assert torch.equal(flipped["normal"][0], plain["normal"][0])
     assert abs(float(plain["normal"][1, 0])) > 1e-3  # the test means something only if the roll is not zero
     assert flipped["normal"][1, 0].item() == pytest.approx(-plain["normal"][1, 0].item(), abs=1e-6)
@@ -40,12 +43,7 @@ def test_a_flipped_sample_gets_the_mirror_of_the_unflipped_samples_plane(frames)
 
 
 def test_without_the_option_the_ground_cnn_sees_the_flipped_image(frames):
-    model = _module(unflipped=False).eval()
-    mirrored = frames.clone()
-    mirrored[1] = frames[1].flip(-1)
-    with torch.no_grad():
-        plain = model(frames)
-        flipped = model(mirrored, torch.tensor([False, True]))
+    plain, flipped = _plain_and_flipped(_module(unflipped=False).eval(), frames)
     # the network's own answer on the mirrored image, not the mirror of its answer on the original
     assert flipped["normal"][1, 0].item() != pytest.approx(-plain["normal"][1, 0].item(), abs=1e-4)
 

@@ -8,6 +8,7 @@ import torchvision
 
 from roadsfm.geometry import invert_transform, pose_vec_to_transform
 from roadsfm.models import DepthNet, GroundNet, PoseNet, ResnetEncoder, default_weights_path, disp_to_depth
+from roadsfm.models.resnet import fold_batchnorm
 from roadsfm.models.ground import ANGLE_RESIDUAL_SCALE, HEIGHT_RESIDUAL_SCALE
 
 H, W = 64, 128
@@ -294,3 +295,43 @@ def test_pose_net_translation_scale_multiplies_only_the_translation(images):
     assert torch.allclose(aa_m, aa_p) and torch.allclose(tr_m, 500 * tr_p, rtol=1e-4, atol=1e-7)
     with pytest.raises(ValueError, match="translation_scale"):
         PoseNet(translation_scale=0.0)
+
+
+# --- inference copies with folded BatchNorms ----------------------------------------------------
+
+
+def _randomise_batchnorm_statistics(net: torch.nn.Module) -> None:
+    """Trained-looking BatchNorms: a fresh one's running statistics (0, 1) and affine (1, 0) fold to nearly nothing."""
+    g = torch.Generator().manual_seed(1)
+    for bn in (m for m in net.modules() if isinstance(m, torch.nn.BatchNorm2d)):
+        c = bn.num_features
+        bn.running_mean.copy_(0.3 * torch.randn(c, generator=g))
+        bn.running_var.copy_(0.5 + torch.rand(c, generator=g))
+        bn.weight.data.copy_(1.0 + 0.3 * torch.randn(c, generator=g))
+        bn.bias.data.copy_(0.2 * torch.randn(c, generator=g))
+
+
+@pytest.mark.parametrize("channels_last", [False, True])
+def test_folded_networks_give_the_trained_networks_outputs_without_a_batchnorm(images, channels_last):
+    torch.manual_seed(0)
+    nets = {"depth": DepthNet(), "pose": PoseNet(), "ground": GroundNet()}
+    for net in nets.values():
+        _randomise_batchnorm_statistics(net)
+        net.eval()
+        if channels_last:
+            net.to(memory_format=torch.channels_last)
+    with torch.no_grad():
+        for name, net in nets.items():
+            keys = list(net.state_dict())
+            folded = fold_batchnorm(net)
+            assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in folded.modules()), name
+            assert list(net.state_dict()) == keys and any(isinstance(m, torch.nn.BatchNorm2d) for m in net.modules())
+            encoder_input = torch.cat(images, 1) if name == "pose" else images[0]
+            pairs = list(zip(net.encoder(encoder_input), folded.encoder(encoder_input)))  # every feature level
+            if name == "pose":
+                pairs += list(zip(net(*images), folded(*images)))  # axis-angle and translation
+            elif name == "depth":
+                pairs += list(zip(net(images[0]), folded(images[0])))  # the disparities at each scale
+            for reference, out in pairs:
+                scale = reference.abs().max().clamp_min(1e-6)
+                assert ((out - reference).abs().max() / scale) < 1e-4, name

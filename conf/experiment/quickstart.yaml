@@ -1,6 +1,6 @@
 # @package _global_
 # The CPU quickstart (README's main command): the default synthetic world (generated on first use),
-# trained at 320x96 with the networks in bf16 for at most 16 minutes (about 650 steps) on 2 cores,
+# trained at 320x96 with the networks in bf16 for at most 16 minutes (630-740 steps) on 2 cores,
 # from scratch (no ImageNet weights on an offline machine). The losses are the default loss group's
 # (the paper's plus the road depth-plane term E_r; loss=paper for the paper's alone), the optimizer
 # the paper's; what else differs is how the networks start, so that a metric model gets somewhere in

@@ -235,11 +235,10 @@ def bench_infer(height: int, width: int, precision: str, steps: int, warmup: int
     image = torch.rand(1, 3, height, width)
     source = torch.rand(1, 3, height, width)
     K = torch.as_tensor(kitti_like_intrinsics(width, height), dtype=torch.float32)[None]
-    autocast = (lambda: torch.autocast("cpu", dtype=torch.bfloat16)) if precision == "bf16" else nullcontext
 
     def depth_only():
-        with torch.no_grad(), autocast():
-            model.depth_net(model._layout(image))
+        with torch.no_grad(), predictor.autocast():
+            predictor.depth(image)  # the encoder moves it to channels-last itself
 
     def full_pair():
         predictor.infer(image, source, K)

@@ -27,6 +27,7 @@ from torch import nn
 from roadsfm.checkpoint import check_compatible, load_checkpoint
 from roadsfm.geometry import plane_homography
 from roadsfm.geometry.bev import BevGrid, bird_eye_view
+from roadsfm.models.resnet import fold_batchnorm
 from roadsfm.visualize import to_uint8
 
 log = logging.getLogger(__name__)
@@ -255,9 +256,11 @@ class Predictor:
         if not self.camera_height > 0:
             raise ValueError(f"camera_height must be > 0 metres, got {camera_height!r}")
         self.model.camera_height = self.camera_height
-        self.depth = DepthGraph(model.depth_net)
-        self.pose = PoseGraph(model.pose_net)
-        self.ground = GroundGraph(model.ground_net) if model.ground_net is not None else None
+        # The graphs run inference copies with the encoders' BatchNorms folded into their convs (the same
+        # outputs to float rounding, one pass fewer per feature map); `model` itself is left as trained.
+        self.depth = DepthGraph(fold_batchnorm(model.depth_net))
+        self.pose = PoseGraph(fold_batchnorm(model.pose_net))
+        self.ground = GroundGraph(fold_batchnorm(model.ground_net)) if model.ground_net is not None else None
         self._channels_last = bool(getattr(model, "channels_last", False))
 
     @classmethod

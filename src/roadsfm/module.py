@@ -38,7 +38,11 @@ LOGGED_TERMS = ("photometric", "smoothness", "homography", "road_depth")
 
 @dataclass(frozen=True)
 class LossSettings:
-    """The loss weights and options of the `loss` config group (paper Sec. 3.3, METHOD.md)."""
+    """The loss weights and options of the `loss` config group (paper Sec. 3.3, METHOD.md).
+
+    These defaults are the paper's energy (conf/loss/paper.yaml) for a module built in Python; the
+    config a user trains with, conf/loss/default.yaml, adds E_r (road_depth 0.1, routing and cut-off there).
+    """
 
     mu: float = 1.0
     smoothness: float = 1e-3  # the paper's lambda; the config key is `lambda`

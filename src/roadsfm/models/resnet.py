@@ -6,12 +6,14 @@ ImageNet weights are never downloaded: they are read from the local torch hub ca
 
 from __future__ import annotations
 
+import copy
 import os
 from pathlib import Path
 
 import torch
 import torchvision
 from torch import nn
+from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 # ImageNet statistics torchvision's weights were trained with (torchvision docs).
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -114,3 +116,34 @@ class ResnetEncoder(nn.Module):
         f3 = self.layer3(f2)
         f4 = self.layer4(f3)
         return [f0, f1, f2, f3, f4]
+
+
+def fold_batchnorm(module: nn.Module) -> nn.Module:
+    """An inference copy of `module` with every BatchNorm2d that follows a Conv2d folded into that conv.
+
+    In eval mode a BatchNorm is an affine map per channel, so conv + BN is one conv with rescaled
+    weights and a bias: the same outputs (to float rounding) without the BN's pass over each feature
+    map. Folded pairs are the ResNet's: `convN` / `bnN` siblings and (Conv2d, BatchNorm2d) runs in a
+    Sequential (`downsample`). The copy is in eval mode; `module` is not changed (its state dict, and
+    so its checkpoints, keep the BatchNorms).
+    """
+    folded = copy.deepcopy(module).eval()
+    for parent in folded.modules():
+        children = dict(parent.named_children())
+        if isinstance(parent, nn.Sequential):
+            names = list(children)
+            pairs = [(a, b) for a, b in zip(names, names[1:])
+                     if isinstance(children[a], nn.Conv2d) and isinstance(children[b], nn.BatchNorm2d)]
+        else:
+            pairs = [("conv" + name[2:], name) for name, child in children.items()
+                     if name.startswith("bn") and isinstance(child, nn.BatchNorm2d)
+                     and isinstance(children.get("conv" + name[2:]), nn.Conv2d)]
+        for conv_name, bn_name in pairs:
+            conv = children[conv_name]
+            channels_last = conv.weight.is_contiguous(memory_format=torch.channels_last) and conv.weight.dim() == 4
+            fused = fuse_conv_bn_eval(conv, children[bn_name])
+            if channels_last:
+                fused = fused.to(memory_format=torch.channels_last)
+            setattr(parent, conv_name, fused)
+            setattr(parent, bn_name, nn.Identity())
+    return folded
