@@ -24,6 +24,7 @@ from roadsfm.geometry import plane_homography
 from roadsfm.geometry.bev import BevGrid
 from roadsfm.inference import Predictor
 from roadsfm.prediction import predict
+from roadsfm.sources import open_source
 from roadsfm.visualize import colorize
 
 FIXTURES = Path(__file__).parent / "fixtures" / "kitti"
@@ -222,6 +223,13 @@ def test_empty_folder_is_named(trained_checkpoint, tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(DatasetError, match=r"input folder .*empty holds no images"):
         run(trained_checkpoint, tmp_path / "empty", tmp_path / "out")
+
+
+def test_a_kitti_raw_date_folder_is_pointed_at_its_drive_folders():
+    date = FIXTURES_20 / "raw" / "2011_09_26"
+    with pytest.raises(DatasetError, match=r"KITTI raw date folder: give one of its drive folders, e\.g\. "
+                                           r"input=.*2011_09_26_drive_unknown_sync"):
+        open_source(date)
 
 
 def test_images_of_different_sizes_are_named(trained_checkpoint, tmp_path):

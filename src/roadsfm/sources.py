@@ -204,7 +204,10 @@ def _open(path: Path, spec: str) -> FrameSource:
             return source
         paths = _sorted_images(path)
         if not paths:
-            raise DatasetError(f"input folder {path} holds no images ({', '.join(IMAGE_EXTS)})")
+            drives = sorted(p.name for p in path.glob("*_sync") if p.is_dir())
+            hint = (f"; it looks like a KITTI raw date folder: give one of its drive folders, e.g. input={path / drives[0]}"
+                    if drives else "")
+            raise DatasetError(f"input folder {path} holds no images ({', '.join(IMAGE_EXTS)}){hint}")
         return FrameSource("images", path, paths=paths)
     if path.is_file():
         suffix = path.suffix.lower()
