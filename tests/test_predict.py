@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import torch
 from PIL import Image
-from train_helpers import compose_config
+from train_helpers import interrupt_predict_at_frame, run_predict
 
 from roadsfm.data.io import DatasetError, read_depth_png, read_image
 from roadsfm.data.kitti.calib import read_cam_to_cam, read_odometry_calib
@@ -23,7 +23,6 @@ from roadsfm.evaluation.odometry import read_pose_file
 from roadsfm.geometry import plane_homography
 from roadsfm.geometry.bev import BevGrid
 from roadsfm.inference import Predictor
-from roadsfm.prediction import predict
 from roadsfm.sources import open_source
 from roadsfm.visualize import colorize
 
@@ -43,18 +42,12 @@ def raw_K() -> np.ndarray:
     return P[:, :3]
 
 
-def run(ckpt, input_path, out: Path, *extra: str, run_dir: Path | None = None) -> dict:
-    """predict.py's job writing into `out` (Hydra's run folder: run_dir, else out)."""
-    cfg = compose_config("predict", [f"ckpt_path={ckpt}", f"input={input_path}", f"output_dir={out}", *extra], run_dir or out)
-    return predict(cfg)
-
-
 @pytest.fixture(scope="module")
 def raw_run(trained_checkpoint, tmp_path_factory):
     """One run over the 20-frame raw drive folder with every optional output on."""
     assert len(RAW_FRAMES_20) == N
     out = tmp_path_factory.mktemp("predict_raw")
-    summary = run(trained_checkpoint, RAW_DRIVE_20, out, "video=true", "save_npy=true", "cloud.enabled=true")
+    summary = run_predict(trained_checkpoint, RAW_DRIVE_20, out, "video=true", "save_npy=true", "cloud.enabled=true")
     return out, summary
 
 
@@ -175,7 +168,7 @@ def test_video_input_gives_timestamps_from_the_video_and_a_video_by_default(trai
     writer.release()
     K = raw_K()
     out = tmp_path / "out"
-    summary = run(trained_checkpoint, video, out, f"intrinsics=[{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}]", "stride=4")
+    summary = run_predict(trained_checkpoint, video, out, f"intrinsics=[{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}]", "stride=4")
     assert summary["frames"] == 5 and summary["input_kind"] == "video"
     used = [0, 4, 8, 12, 16]
     assert sorted(p.name for p in (out / "depth").glob("*.png")) == [f"{i:06d}.png" for i in used]  # input indices
@@ -185,7 +178,7 @@ def test_video_input_gives_timestamps_from_the_video_and_a_video_by_default(trai
 
 
 def test_kitti_odometry_folder_takes_its_calibration_and_times(trained_checkpoint, tmp_path):
-    summary = run(trained_checkpoint, ODOMETRY_07_20, tmp_path)
+    summary = run_predict(trained_checkpoint, ODOMETRY_07_20, tmp_path)
     assert summary["frames"] == N and summary["input_kind"] == "kitti_odometry"
     assert np.allclose(summary["intrinsics"]["K"], read_odometry_calib(ODOMETRY_07_20 / "calib.txt").K(0))  # grayscale: P0
     tum = np.loadtxt(tmp_path / "poses_tum.txt")
@@ -205,7 +198,7 @@ def test_plain_folder_without_intrinsics_rescales_the_checkpoints_camera_with_a_
     for path in RAW_FRAMES[:2]:
         shutil.copy(path, folder / path.name)
     with caplog.at_level(logging.WARNING, logger="roadsfm.prediction"):
-        summary = run(trained_checkpoint, folder, tmp_path / "out")
+        summary = run_predict(trained_checkpoint, folder, tmp_path / "out")
     assert "no intrinsics given" in caplog.text and "rescaled from 160x64 to 1242x375" in caplog.text
     K = np.asarray(summary["intrinsics"]["K"])
     assert K[0, 0] == pytest.approx(92.8 * 1242 / 160, rel=1e-4)  # the tiny world's fx at 160 px, rescaled
@@ -216,13 +209,13 @@ def test_unreadable_or_truncated_video_is_named(trained_checkpoint, tmp_path):
     video = tmp_path / "cut.mp4"
     video.write_bytes(b"\x00\x00\x00\x18ftypmp42" + bytes(200))  # a header and nothing behind it
     with pytest.raises(DatasetError, match=r"video .*cut.mp4 cannot be opened"):
-        run(trained_checkpoint, video, tmp_path / "out")
+        run_predict(trained_checkpoint, video, tmp_path / "out")
 
 
 def test_empty_folder_is_named(trained_checkpoint, tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(DatasetError, match=r"input folder .*empty holds no images"):
-        run(trained_checkpoint, tmp_path / "empty", tmp_path / "out")
+        run_predict(trained_checkpoint, tmp_path / "empty", tmp_path / "out")
 
 
 def test_a_kitti_raw_date_folder_is_pointed_at_its_drive_folders():
@@ -238,7 +231,7 @@ def test_images_of_different_sizes_are_named(trained_checkpoint, tmp_path):
     shutil.copy(RAW_FRAMES[0], folder / "a.png")
     Image.fromarray(read_image(RAW_FRAMES[1])[:300, :1000]).save(folder / "b.png")
     with pytest.raises(DatasetError, match=r"image .*b.png is 1000x300, but the sequence's first frame \(.*a.png\) is 1242x375"):
-        run(trained_checkpoint, folder, tmp_path / "out")
+        run_predict(trained_checkpoint, folder, tmp_path / "out")
     assert not (tmp_path / "out" / "poses_kitti.txt").exists()  # a failed run writes no partial tables
 
 
@@ -253,37 +246,28 @@ def test_images_of_different_sizes_are_named(trained_checkpoint, tmp_path):
 )
 def test_intrinsics_of_the_wrong_form_are_a_clear_error(trained_checkpoint, tmp_path, value, message):
     with pytest.raises(DatasetError, match=message):
-        run(trained_checkpoint, RAW_FRAMES[0], tmp_path / "out", f"intrinsics={value}")
+        run_predict(trained_checkpoint, RAW_FRAMES[0], tmp_path / "out", f"intrinsics={value}")
 
 
 def test_checkpoint_without_the_project_config_is_named(tmp_path):
     foreign = tmp_path / "foreign.ckpt"
     torch.save({"state_dict": {}}, foreign)
     with pytest.raises(ValueError, match=r"foreign.ckpt carries no roadsfm_config"):
-        run(foreign, RAW_FRAMES[0], tmp_path / "out")
+        run_predict(foreign, RAW_FRAMES[0], tmp_path / "out")
 
 
 def test_output_folder_that_cannot_be_written_is_named(trained_checkpoint, tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("not a folder")
     with pytest.raises(OSError, match=r"output_dir .*file/out cannot be written"):
-        run(trained_checkpoint, RAW_FRAMES[0], blocker / "out", run_dir=tmp_path / "run")
+        run_predict(trained_checkpoint, RAW_FRAMES[0], blocker / "out", run_dir=tmp_path / "run")
 
 
 def test_an_interrupted_run_leaves_only_whole_files(trained_checkpoint, tmp_path, monkeypatch):
-    from roadsfm import prediction
-
-    original = prediction.RunWriter.frame
-
-    def frame(self, prediction_, index, timestamp):
-        if index == 1:
-            raise KeyboardInterrupt
-        original(self, prediction_, index, timestamp)
-
-    monkeypatch.setattr(prediction.RunWriter, "frame", frame)
+    interrupt_predict_at_frame(monkeypatch, 1)
     out = tmp_path / "out"
     with pytest.raises(KeyboardInterrupt):
-        run(trained_checkpoint, RAW_DRIVE, out, "video=true")
+        run_predict(trained_checkpoint, RAW_DRIVE, out, "video=true")
     assert not [p for p in out.rglob(".*")]  # no temporary file survives
     assert not (out / "video.mp4").exists() and not (out / "summary.json").exists()
     assert [p.name for p in (out / "depth").iterdir()] == ["000000.png"]

@@ -10,23 +10,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 from PIL import Image
-from train_helpers import compose_config
+from train_helpers import interrupt_predict_at_frame, run_predict
 
 from roadsfm.data.io import read_image
 from roadsfm.data.kitti.calib import read_odometry_calib
 from roadsfm.evaluation.odometry import read_pose_file
-from roadsfm.prediction import predict
 from roadsfm.recording import CAMERA, DEPTH, PINHOLE, RGB, TRAJECTORY, trajectory_points
 
 ODOMETRY_07 = Path(__file__).parent / "fixtures" / "kitti_20" / "odometry" / "sequences" / "07"
 NATIVE_07 = (370, 1226)  # (H, W)
 FRAMES = [0, 5, 10, 15]  # stride=5 over the 20 frames
-
-
-def run(ckpt, input_path, out: Path, *extra: str, run_dir: Path | None = None) -> dict:
-    """predict.py's job writing into `out` (Hydra's run folder: run_dir, else out)."""
-    cfg = compose_config("predict", [f"ckpt_path={ckpt}", f"input={input_path}", f"output_dir={out}", *extra], run_dir or out)
-    return predict(cfg)
 
 
 def read_recording(path: Path) -> dict[str, dict[str, list]]:
@@ -61,7 +54,7 @@ def column_major(values) -> np.ndarray:
 def recorded(trained_checkpoint, tmp_path_factory):
     pytest.importorskip("rerun")
     out = tmp_path_factory.mktemp("predict_rerun")
-    summary = run(trained_checkpoint, ODOMETRY_07, out, "rerun.enabled=true", "stride=5")
+    summary = run_predict(trained_checkpoint, ODOMETRY_07, out, "rerun.enabled=true", "stride=5")
     return out, summary, read_recording(out / "recording.rrd")
 
 
@@ -118,23 +111,14 @@ def test_recording_without_the_rerun_sdk_fails_before_anything_runs(tmp_path, mo
     out = tmp_path / "out"
     # a checkpoint that does not exist: the error comes before the model would be loaded
     with pytest.raises(ImportError, match=r"rerun.enabled=true .* pip install 'roadsfm\[viz\]' \(rerun-sdk==0.41.0\)"):
-        run(tmp_path / "missing.ckpt", ODOMETRY_07, out, "rerun.enabled=true", run_dir=tmp_path / "run")
+        run_predict(tmp_path / "missing.ckpt", ODOMETRY_07, out, "rerun.enabled=true", run_dir=tmp_path / "run")
     assert not out.exists()
 
 
 def test_an_interrupted_recording_leaves_no_rrd(trained_checkpoint, tmp_path, monkeypatch):
     pytest.importorskip("rerun")
-    from roadsfm import prediction
-
-    original = prediction.RunWriter.frame
-
-    def frame(self, prediction_, index, timestamp):
-        if index == 2:
-            raise KeyboardInterrupt
-        original(self, prediction_, index, timestamp)
-
-    monkeypatch.setattr(prediction.RunWriter, "frame", frame)
+    interrupt_predict_at_frame(monkeypatch, 2)
     with pytest.raises(KeyboardInterrupt):
-        run(trained_checkpoint, ODOMETRY_07, tmp_path, "rerun.enabled=true", "max_frames=3")
+        run_predict(trained_checkpoint, ODOMETRY_07, tmp_path, "rerun.enabled=true", "max_frames=3")
     assert sorted(p.name for p in (tmp_path / "depth").iterdir()) == ["000000.png", "000001.png"]
     assert not (tmp_path / "recording.rrd").exists() and not [p for p in tmp_path.rglob(".*")]

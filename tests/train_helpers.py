@@ -74,3 +74,25 @@ class WeightChanges(Callback):
             )
             for net in ("depth_net", "pose_net", "ground_net")
         }
+
+
+def run_predict(ckpt, input_path, out: Path, *extra: str, run_dir: Path | None = None) -> dict:
+    """predict.py's job writing into `out` (Hydra's run folder: run_dir, else out)."""
+    from roadsfm.prediction import predict
+
+    cfg = compose_config("predict", [f"ckpt_path={ckpt}", f"input={input_path}", f"output_dir={out}", *extra], run_dir or out)
+    return predict(cfg)
+
+
+def interrupt_predict_at_frame(monkeypatch, index: int) -> None:
+    """Make predict.py's writer raise KeyboardInterrupt (a Ctrl-C) when it reaches frame `index`."""
+    from roadsfm import prediction
+
+    original = prediction.RunWriter.frame
+
+    def frame(self, prediction_, frame_index, timestamp):
+        if frame_index == index:
+            raise KeyboardInterrupt
+        original(self, prediction_, frame_index, timestamp)
+
+    monkeypatch.setattr(prediction.RunWriter, "frame", frame)
