@@ -89,16 +89,20 @@ def test_ddp_spawn_two_cpu_processes(tiny_world, tmp_path):
 
 
 def test_two_point_multirun_sweep_writes_one_run_per_job(tiny_world, tmp_path):
-    sweep = tmp_path / "sweep"
-    cmd = [sys.executable, "train.py", "-m", "loss.xi=0,0.1", *tiny_overrides(tiny_world), "+trainer.fast_dev_run=true",
-           f"hydra.sweep.dir={sweep}", f"paths.log_dir={tmp_path}/logs"]
-    env = {**os.environ, "WANDB_MODE": "offline"}
-    result = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
+    # As a user runs it: no hydra.sweep.dir or paths override, from the folder the logs should go under (the
+    # sweeper resolves hydra.sweep.dir = paths.log_dir/... before any job, when no `hydra:` resolver works).
+    cmd = [sys.executable, str(REPO / "train.py"), "-m", "loss.xi=0,0.1", *tiny_overrides(tiny_world),
+           "+trainer.fast_dev_run=true"]
+    env = {k: v for k, v in os.environ.items() if k != "PROJECT_ROOT"} | {"WANDB_MODE": "offline"}
+    result = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr[-3000:]
-    jobs = sorted(p for p in sweep.iterdir() if p.is_dir() and p.name.isdigit())
+    sweeps = list((tmp_path / "logs" / "train" / "multiruns").iterdir())
+    assert len(sweeps) == 1
+    jobs = sorted(p for p in sweeps[0].iterdir() if p.is_dir() and p.name.isdigit())
     assert [j.name for j in jobs] == ["0", "1"]
     xis = [(j / ".hydra" / "overrides.yaml").read_text() for j in jobs]
     assert "loss.xi=0" in xis[0] and "loss.xi=0.1" in xis[1]
+    assert all((j / "train.log").stat().st_size > 0 for j in jobs)  # each job ran and logged into its own folder
 
 
 def test_wandb_offline_writes_a_run_without_account(tiny_world, tmp_path, monkeypatch):

@@ -28,10 +28,22 @@ def wandb_offline() -> bool:
         return True
 
 
+def launch_dir() -> str:
+    """The directory the command was started in (train.py never changes it: hydra.job.chdir is false).
+
+    It stands in for `${hydra:runtime.cwd}` in conf/paths, because Hydra's sweeper resolves
+    hydra.sweep.dir (under paths.log_dir) before any job runs, when the `hydra:` resolver has no
+    config yet: `python train.py -m ...` would fail with "HydraConfig was not set".
+    """
+    return os.getcwd()
+
+
 def register_resolvers() -> None:
     """Register the project's OmegaConf resolvers once (safe to call repeatedly)."""
     if not OmegaConf.has_resolver("roadsfm.wandb_offline"):
         OmegaConf.register_new_resolver("roadsfm.wandb_offline", wandb_offline)
+    if not OmegaConf.has_resolver("roadsfm.launch_dir"):
+        OmegaConf.register_new_resolver("roadsfm.launch_dir", launch_dir)
 
 
 CONFIG_DIR = str(Path(__file__).resolve().parents[2] / "conf")
