@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import hydra
 import pytest
 import torch
 from train_helpers import REPO, WeightChanges, compose_config, tiny_overrides
@@ -136,6 +137,17 @@ def test_quickstart_experiment_builds_the_metric_start(tmp_path):
     with torch.no_grad():
         depth = model.depth_net.disp_to_depth(model.depth_net(torch.rand(1, 3, 96, 320))[0])
     assert 5.0 < float(depth.median()) < 20.0
+
+
+def test_long_experiment_is_the_quickstart_for_longer_with_step_checkpoints(tmp_path):
+    quick = compose_config("train", ["experiment=quickstart"], tmp_path / "q")
+    long = compose_config("train", ["experiment=long"], tmp_path / "l")
+    for group in ("data", "model", "loss", "optim"):
+        assert long[group] == quick[group], group
+    assert long.trainer.max_time == "00:02:30:00" and long.trainer.precision == quick.trainer.precision
+    every = hydra.utils.instantiate(long.callbacks.step_checkpoint)
+    assert every._every_n_train_steps == 1000 and every.save_top_k == -1
+    assert long.callbacks.step_checkpoint.dirpath == str(tmp_path / "l" / "checkpoints")
 
 
 def test_slurm_launcher_config_composes(tmp_path):
