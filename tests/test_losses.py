@@ -1,4 +1,4 @@
-"""Specifications of roadsfm.losses: photometric, smoothness, road homography and scale step."""
+"""Specifications of roadsfm.losses: photometric, smoothness, road homography, lateral motion prior and scale step."""
 
 from __future__ import annotations
 
@@ -8,7 +8,9 @@ import pytest
 import torch
 import torch.nn.functional as F
 from kornia.geometry.conversions import axis_angle_to_rotation_matrix
+from train_helpers import compose_config, tiny_overrides
 
+from roadsfm.bench import make_batch
 from roadsfm.geometry import (
     backproject,
     ground_plane_from_residuals,
@@ -25,11 +27,15 @@ from roadsfm.losses import (
     apply_scale,
     homography_loss,
     identity_error,
+    lateral_motion_loss,
+    lateral_residual,
     photometric_error,
     reprojection_loss,
     smoothness_loss,
     ssim_map,
 )
+from roadsfm.module import LossSettings
+from roadsfm.training import build_model
 
 H, W = 64, 128
 SUPERSAMPLE = 4  # render at 4x and average: pixel values are pixel-area means, as a camera's are
@@ -463,3 +469,49 @@ def test_height_scale_passes_gradient_to_the_predicted_height():
 def test_unknown_scale_mode_is_an_error_naming_the_allowed_modes():
     with pytest.raises(ValueError, match="height.*none"):
         apply_scale(torch.ones(1, 1, 2, 2), torch.ones(1), 1.65, "median")
+
+
+# ---------------------------------------------------------------- the lateral motion prior (losses/motion.py)
+def _arc_pose(psi: float, arc_m: float, slide_m: float = 0.0) -> torch.Tensor:
+    """T_{s->t}: a camera that drove `arc_m` metres along a circle, turning by psi (rad) about its y axis,
+    then slid `slide_m` sideways (along its own x axis)."""
+    radius = arc_m / psi
+    c, s = math.cos(psi), math.sin(psi)
+    T = torch.eye(4, dtype=torch.float64)
+    T[:3, :3] = torch.tensor([[c, 0, s], [0, 1, 0], [-s, 0, c]], dtype=torch.float64)
+    T[:3, 3] = torch.tensor([radius * (1 - c), 0.0, radius * s], dtype=torch.float64) + slide_m * T[:3, 0]
+    return T
+
+
+@pytest.mark.parametrize("psi_deg", [-3.0, 0.7, 5.0])
+def test_lateral_residual_is_zero_for_a_car_on_an_arc_in_both_directions(psi_deg):
+    T = _arc_pose(math.radians(psi_deg), 1.2)
+    assert abs(T[0, 3].item()) > 1e-3  # the chord is not along the heading: t_x alone is not zero
+    both = torch.stack([T, torch.linalg.inv(T)])
+    assert lateral_residual(both).abs().max().item() < 1e-9
+
+
+def test_lateral_residual_measures_a_sideways_slide_and_the_loss_trains_the_translation():
+    T = torch.stack([_arc_pose(math.radians(2.0), 1.0, slide_m=0.05), _arc_pose(math.radians(-1.0), 0.8)]).float()
+    residual = lateral_residual(T)
+    assert residual[0].item() == pytest.approx(0.05, abs=1e-3) and abs(residual[1].item()) < 1e-5
+    T.requires_grad_(True)
+    lateral_motion_loss(T.view(1, 2, 4, 4)).backward()
+    assert T.grad[0, 0, 3].item() == pytest.approx(0.5)  # d mean|r| / d t_x of the sliding pose: 1 / 2 poses
+    with pytest.raises(ValueError, match="4, 4"):
+        lateral_residual(torch.zeros(2, 3, 4))
+
+
+def test_module_adds_the_weighted_lateral_prior_to_the_total(tiny_world, tmp_path):
+    model = build_model(compose_config("train", tiny_overrides(tiny_world) + ["loss.lateral=0.5"], tmp_path))
+    batch = make_batch(2, 64, 160)
+    with torch.no_grad():
+        out = model(batch["image"])
+        terms = model.compute_losses(batch, out)
+    assert float(terms["lateral"]) == pytest.approx(float(lateral_motion_loss(out["s_T_t"])))
+    s = model.loss_settings
+    base = s.mu * terms["photometric"] + s.smoothness * terms["smoothness"] + s.xi * terms["homography"]
+    base = base + model.road_depth_weight * terms["road_depth"]
+    assert float(terms["total"]) == pytest.approx(float(base + 0.5 * terms["lateral"]), rel=1e-6)
+    with pytest.raises(ValueError, match="loss.lateral must be"):
+        LossSettings.from_mapping({"lateral": -0.1})

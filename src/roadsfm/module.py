@@ -22,6 +22,7 @@ from roadsfm.losses import (
     apply_scale,
     homography_loss,
     identity_error,
+    lateral_motion_loss,
     ROUTINGS,
     min_reprojection_losses,
     reprojection_loss,
@@ -33,7 +34,7 @@ from roadsfm.visualize import log_images, validation_panels
 
 SCALE_MODES = ("height", "none")
 NONFINITE_POLICIES = ("raise", "skip")
-LOGGED_TERMS = ("photometric", "smoothness", "homography", "road_depth")
+LOGGED_TERMS = ("photometric", "smoothness", "homography", "road_depth", "lateral")
 
 
 @dataclass(frozen=True)
@@ -55,6 +56,8 @@ class LossSettings:
     road_depth_routing: str = "plane"  # plane | both | depth: which networks E_r trains
     road_depth_ramp_steps: int = 0  # the weight rises linearly from 0 over this many optimizer steps
     road_depth_max_m: float = 40.0  # road pixels whose plane-induced depth is beyond this are left out
+    # The lateral motion prior E_l (losses.motion), not in the paper: a car does not slide sideways.
+    lateral: float = 0.0
 
     def __post_init__(self) -> None:
         if self.scale_mode not in SCALE_MODES:
@@ -65,7 +68,7 @@ class LossSettings:
             raise ValueError(f"loss.road_depth_ramp_steps must be an integer >= 0, got {self.road_depth_ramp_steps!r}")
         if not (isinstance(self.road_depth_max_m, (int, float)) and self.road_depth_max_m > 0):
             raise ValueError(f"loss.road_depth_max_m must be > 0 metres, got {self.road_depth_max_m!r}")
-        for name in ("mu", "smoothness", "xi", "road_depth"):
+        for name in ("mu", "smoothness", "xi", "road_depth", "lateral"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 key = "lambda" if name == "smoothness" else name
@@ -299,6 +302,9 @@ class RoadSfMModule(L.LightningModule):
                     batch.get("road_mask_valid"), routing=s.road_depth_routing, max_plane_depth=s.road_depth_max_m,
                 ).loss
                 terms["total"] = terms["total"] + self.road_depth_weight * terms["road_depth"]
+            if s.lateral > 0:
+                terms["lateral"] = lateral_motion_loss(out["s_T_t"])
+                terms["total"] = terms["total"] + s.lateral * terms["lateral"]
         return terms
 
     @property

@@ -1,5 +1,5 @@
 """The training losses as pure functions: photometric, smoothness, road homography, road depth-plane
-consistency, scale step (METHOD.md)."""
+consistency, the lateral motion prior, scale step (METHOD.md)."""
 
 from .homography import HomographyLossOutput, homography_loss
 from .photometric import (
@@ -12,6 +12,7 @@ from .photometric import (
     reprojection_loss,
     ssim_map,
 )
+from .motion import lateral_motion_loss, lateral_residual
 from .road_depth import ROUTINGS, RoadDepthLossOutput, road_depth_loss
 from .scale import SCALE_MODES, apply_scale, depth_scale
 from .smoothness import smoothness_loss
@@ -27,6 +28,8 @@ __all__ = [
     "depth_scale",
     "homography_loss",
     "identity_error",
+    "lateral_motion_loss",
+    "lateral_residual",
     "min_reprojection_losses",
     "photometric_error",
     "photometric_errors",
