@@ -13,5 +13,5 @@ road_depth: 0.1            # weight of E_r; 0 turns it off (loss=paper)
 road_depth_routing: both   # both: E_r trains the depth and the Ground-CNN; depth: the plane is a detached target (the road's
                            # depth takes the plane's scale); plane: the depth is (README; BENCHMARKS.md, issue 9, C)
 road_depth_ramp_steps: 0   # the weight rises linearly from 0 over this many optimizer steps
-lateral: 0.0               # weight of E_l, the lateral motion prior (losses/motion.py): a car does not slide sideways
 road_depth_max_m: 30.0     # road pixels whose plane-induced depth is beyond this are left out (near the horizon)
+lateral: 0.0               # weight of E_l, the lateral motion prior (losses/motion.py): a car does not slide sideways

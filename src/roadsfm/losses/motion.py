@@ -5,10 +5,11 @@ near-circular arc, whose chord makes half the yaw angle with the heading, so for
 psi (the rotation about the camera's y axis) and translation t, t_x = t_z tan(psi / 2). On the
 synthetic world's exact poses this holds to 0.3 mm a frame (residual sd; t_x itself has an sd of 4.6 mm).
 
-Without it the Pose-CNN can trade yaw for a sideways translation, and a sideways translation shifts
-the focus of expansion: the road's depth then takes up the shift as a roll of the road to one side
-(BENCHMARKS.md, issue 9). It assumes the camera looks along the car's heading (no mounting yaw),
-as the calibrated prior (a level camera, METHOD.md) does.
+Without it the Pose-CNN can trade yaw for a sideways translation (a bias that shifts the focus of
+expansion). On the synthetic world E_l removes that bias, but it did not change depth, VO or the
+road's roll beside a control run (BENCHMARKS.md, issue 9 B), so it is off by default. It assumes
+the camera looks along the car's heading (no mounting yaw), as the calibrated prior (a level
+camera, METHOD.md) does.
 """
 
 from __future__ import annotations
