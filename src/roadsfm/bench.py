@@ -20,6 +20,7 @@ from hydra import compose, initialize_config_dir
 
 from roadsfm.config import CONFIG_DIR, register_resolvers
 from roadsfm.geometry import invert_intrinsics, kitti_like_intrinsics
+from roadsfm.hardware import cpu_has_native_bf16, resolve_channels_last
 from roadsfm.losses import min_reprojection_losses
 
 
@@ -123,6 +124,8 @@ def bench_train(height: int, width: int, batch_size: int, precision: str, steps:
     """
     model, optimizer = build_module(overrides)
     model.train()
+    # what the Trainer's `setup` does for `channels_last: auto` on this CPU at this precision
+    model.set_channels_last(resolve_channels_last(model.channels_last_setting, "cpu", precision == "bf16"))
     batch = make_batch(batch_size, height, width, frames=len(model.frame_ids))
     autocast = (lambda: torch.autocast("cpu", dtype=torch.bfloat16)) if precision == "bf16" else nullcontext
 
@@ -155,6 +158,7 @@ def bench_train(height: int, width: int, batch_size: int, precision: str, steps:
 
     target, source = batch["image_aug"][:, 0], batch["image_aug"][:, 1]
     result = {"height": height, "width": width, "batch_size": batch_size, "precision": precision,
+              "native_bf16": cpu_has_native_bf16(), "channels_last": model.channels_last,
               "fused_photometric": model.fused_photometric, "compiled": model.reprojection_fn is not min_reprojection_losses}
     result["fast_path_loss_rel_diff"], result["fast_path_grad_rel_diff"] = fast_path_difference(model, batch, autocast)
     can_measure_memory = _reset_peak_memory()
@@ -245,8 +249,28 @@ def bench_infer(height: int, width: int, precision: str, steps: int, warmup: int
 
     depth_s = _median_time(depth_only, steps, warmup)
     pair_s = _median_time(full_pair, steps, warmup)
-    return {"height": height, "width": width, "precision": precision, "depth_fps": 1 / depth_s,
+    return {"height": height, "width": width, "precision": precision, "channels_last": predictor._channels_last,
+            "depth_fps": 1 / depth_s,
             "depth_pose_ground_homography_fps": 1 / pair_s}
+
+
+PRECISIONS = ("fp32", "bf16")
+
+
+def parse_precisions(text: str) -> list[str]:
+    """--precision: a comma-separated list of fp32, bf16, `both` (fp32,bf16) and `auto` (what the CPU
+    quickstart trains in here: bf16 with native bf16, else fp32; roadsfm.hardware.cpu_precision)."""
+    out: list[str] = []
+    for item in (part.strip().lower() for part in text.split(",")):
+        if item == "both":
+            out += list(PRECISIONS)
+        elif item == "auto":
+            out.append("bf16" if cpu_has_native_bf16() else "fp32")
+        elif item in PRECISIONS:
+            out.append(item)
+        else:
+            raise SystemExit(f"--precision: unknown precision {item!r} (fp32, bf16, both or auto)")
+    return list(dict.fromkeys(out))
 
 
 def main(argv=None) -> None:
@@ -255,7 +279,7 @@ def main(argv=None) -> None:
     tr = sub.add_parser("train", help="training-step throughput")
     tr.add_argument("--sizes", default="640x192,320x96", help="comma-separated WxH list")
     tr.add_argument("--batch-size", type=int, default=8)
-    tr.add_argument("--precision", default="fp32,bf16", help="fp32, bf16 or both")
+    tr.add_argument("--precision", default="both", help="comma-separated fp32, bf16, both, auto (the quickstart's here)")
     tr.add_argument("--steps", type=int, default=12)
     tr.add_argument("--warmup", type=int, default=3)
     tr.add_argument("--threads", type=int, default=2)
@@ -268,7 +292,7 @@ def main(argv=None) -> None:
     ld.add_argument("--threads", type=int, default=2)
     inf = sub.add_parser("infer", help="inference frames/s at batch 1")
     inf.add_argument("--sizes", default="640x192")
-    inf.add_argument("--precision", default="fp32,bf16")
+    inf.add_argument("--precision", default="both", help="comma-separated fp32, bf16, both, auto")
     inf.add_argument("--steps", type=int, default=30)
     inf.add_argument("--warmup", type=int, default=5)
     inf.add_argument("--threads", type=int, default=2)
@@ -279,7 +303,7 @@ def main(argv=None) -> None:
         torch.set_num_threads(args.threads)
         for size in args.sizes.split(","):
             width, height = (int(x) for x in size.lower().split("x"))
-            for precision in args.precision.split(","):
+            for precision in parse_precisions(args.precision):
                 result = bench_train(height, width, args.batch_size, precision, args.steps, args.warmup, args.override,
                                      args.profile)
                 print(json.dumps({k: float(f"{v:.4g}") if isinstance(v, float) else v for k, v in result.items()}), flush=True)
@@ -287,7 +311,7 @@ def main(argv=None) -> None:
         torch.set_num_threads(args.threads)
         for size in args.sizes.split(","):
             width, height = (int(x) for x in size.lower().split("x"))
-            for precision in args.precision.split(","):
+            for precision in parse_precisions(args.precision):
                 result = bench_infer(height, width, precision, args.steps, args.warmup)
                 print(json.dumps({k: round(v, 3) if isinstance(v, float) else v for k, v in result.items()}), flush=True)
     elif args.what == "loader":

@@ -8,6 +8,8 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
+from roadsfm.hardware import cpu_precision
+
 
 def wandb_offline() -> bool:
     """True unless the user is logged in to wandb (WANDB_API_KEY set or an api.wandb.ai entry in ~/.netrc).
@@ -44,6 +46,8 @@ def register_resolvers() -> None:
         OmegaConf.register_new_resolver("roadsfm.wandb_offline", wandb_offline)
     if not OmegaConf.has_resolver("roadsfm.launch_dir"):
         OmegaConf.register_new_resolver("roadsfm.launch_dir", launch_dir)
+    if not OmegaConf.has_resolver("roadsfm.cpu_precision"):
+        OmegaConf.register_new_resolver("roadsfm.cpu_precision", cpu_precision)
 
 
 CONFIG_DIR = str(Path(__file__).resolve().parents[2] / "conf")

@@ -27,6 +27,7 @@ from torch import nn
 from roadsfm.checkpoint import check_compatible, load_checkpoint
 from roadsfm.geometry import plane_homography
 from roadsfm.geometry.bev import BevGrid, bird_eye_view
+from roadsfm.hardware import resolve_channels_last
 from roadsfm.models.resnet import fold_batchnorm
 from roadsfm.visualize import to_uint8
 
@@ -261,7 +262,14 @@ class Predictor:
         self.depth = DepthGraph(fold_batchnorm(model.depth_net))
         self.pose = PoseGraph(fold_batchnorm(model.pose_net))
         self.ground = GroundGraph(fold_batchnorm(model.ground_net)) if model.ground_net is not None else None
-        self._channels_last = bool(getattr(model, "channels_last", False))
+        # the layout the graphs run in: the model's explicit setting, or for `auto` the one that suits this
+        # device and precision (roadsfm.hardware), whatever layout the module was trained in
+        setting = getattr(model, "channels_last_setting", bool(getattr(model, "channels_last", False)))
+        self._channels_last = resolve_channels_last(setting, self.device.type, precision == "bf16")
+        layout = torch.channels_last if self._channels_last else torch.contiguous_format
+        for graph in (self.depth, self.pose, self.ground):
+            if graph is not None:
+                graph.to(memory_format=layout)
 
     @classmethod
     def from_checkpoint(cls, path: str | os.PathLike, device: str | torch.device = "cpu", precision: str | int = "32",

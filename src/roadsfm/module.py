@@ -18,6 +18,7 @@ import torch.nn.functional as F
 from omegaconf import DictConfig, OmegaConf
 
 from roadsfm.geometry import plane_homography, warp_by_depth, warp_by_depths
+from roadsfm.hardware import check_channels_last, resolve_channels_last
 from roadsfm.losses import (
     apply_scale,
     homography_loss,
@@ -106,8 +107,10 @@ class RoadSfMModule(L.LightningModule):
         camera_height: h_c, the calibrated camera height in metres used by the scale step.
         nonfinite: `raise` stops with the step and term named; `skip` skips the batch.
         log_images_every_n_epochs: how often the first validation batch is drawn into the logger.
-        channels_last: run the CNNs in channels-last memory format (oneDNN's fast path on CPUs, and
-            tensor cores on GPUs).
+        channels_last: run the CNNs in channels-last memory format (true), NCHW (false), or `auto`:
+            decided when training starts (`setup`) by roadsfm.hardware.prefer_channels_last from the
+            Trainer's device and precision (channels-last on GPUs and for bf16 on a CPU with native bf16,
+            NCHW for float32 on a CPU).
         compile_photometric: torch.compile the fused photometric loss (SSIM, L1 and the minimum over
             sources, all scales at once), the largest elementwise cost of a step; a one-off compile
             of 30-80 s on 2 CPU cores (cached by inductor for later runs), and again for each new
@@ -140,7 +143,7 @@ class RoadSfMModule(L.LightningModule):
         camera_height: float = 1.65,
         nonfinite: str = "raise",
         log_images_every_n_epochs: int = 1,
-        channels_last: bool = True,
+        channels_last: bool | str = "auto",
         compile_photometric: bool = False,
         ground_warmup_steps: int = 0,
         fused_photometric: bool = True,
@@ -175,10 +178,11 @@ class RoadSfMModule(L.LightningModule):
         self.camera_height = float(camera_height)
         self.nonfinite = nonfinite
         self.log_images_every_n_epochs = int(log_images_every_n_epochs)
-        self.channels_last = bool(channels_last)
+        self.channels_last_setting = check_channels_last(channels_last)
+        self.channels_last = False
         self.ground_warmup_steps = int(ground_warmup_steps)
-        if self.channels_last:
-            self.to(memory_format=torch.channels_last)
+        if channels_last is True:
+            self.set_channels_last(True)
         self.fused_photometric = bool(fused_photometric)
         self.ground_unflipped = bool(ground_unflipped)
         self.reprojection_fn = torch.compile(min_reprojection_losses, dynamic=False) if compile_photometric else min_reprojection_losses
@@ -196,6 +200,18 @@ class RoadSfMModule(L.LightningModule):
         # The config that built this module (set by roadsfm.training.build_model), stored in every
         # checkpoint so that evaluate.py can rebuild the networks from the checkpoint alone.
         self.build_config: dict | None = None
+
+    def set_channels_last(self, enabled: bool) -> None:
+        """Put the networks' 4-D weights (and the inputs `_layout` gives them) in channels-last or NCHW."""
+        self.channels_last = bool(enabled)
+        self.to(memory_format=torch.channels_last if self.channels_last else torch.contiguous_format)
+
+    def setup(self, stage: str) -> None:
+        # Before the strategy moves the module to its device (and wraps it for DDP): the layout of
+        # `channels_last: auto` follows the Trainer's device and precision (roadsfm.hardware).
+        if self.channels_last_setting == "auto":
+            bf16 = str(self.trainer.precision).startswith("bf16")
+            self.set_channels_last(resolve_channels_last("auto", self.trainer.strategy.root_device.type, bf16))
 
     # ------------------------------------------------------------------ inference
     def forward(self, images: torch.Tensor, flipped: torch.Tensor | None = None) -> dict[str, torch.Tensor | list[torch.Tensor]]:
