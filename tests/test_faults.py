@@ -17,6 +17,7 @@ on") summarises this file.
 | a write killed midway                       | old last.ckpt whole; the next write removes the temporary   |
 | SIGKILL mid-epoch                           | resume from last.ckpt loses at most every_n_train_steps      |
 | SIGTERM / SIGUSR1 mid-epoch                 | last.ckpt at that step, training returns normally            |
+| the same sent to the loader workers too     | the same (as scancel signals every process of the job)       |
 """
 
 from __future__ import annotations
@@ -319,3 +320,39 @@ def test_sigkill_mid_epoch_then_resume_reaches_max_steps_losing_at_most_n_steps(
     # (measured: last_epoch 2, lr 2.5e-5); a scheduler restarted at the resume (in epoch 1) would say 1, 5e-5
     assert final["lr_schedulers"][0]["last_epoch"] == 2
     assert final["optimizer_states"][0]["param_groups"][0]["lr"] == pytest.approx(1e-4 * 0.5**2)
+
+
+def test_sigterm_to_the_whole_job_with_loader_workers_writes_last_ckpt(tiny_world, tmp_path):
+    """SLURM's scancel and systemd signal every process of the job, the DataLoader's workers too. A worker
+    killed by it made PyTorch raise "DataLoader worker ... is killed by signal: Terminated" in train.py
+    while it wrote the stop checkpoint (seen on a quickstart); the workers ignore it
+    (datamodule.ignore_stop_signals), so train.py writes last.ckpt at that step and exits 0."""
+    overrides = [o for o in tiny_overrides(tiny_world) if o not in ("~callbacks.progress_bar", "data.num_workers=0")] + [
+        "data.num_workers=1", "trainer.limit_train_batches=50", "trainer.max_epochs=-1", "+trainer.max_steps=200",
+        "callbacks.last_checkpoint.every_n_train_steps=1000", "callbacks.progress_bar.every_n_steps=1",
+    ]
+    run = tmp_path / "run"
+    env = {**os.environ, "WANDB_MODE": "disabled", "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen([sys.executable, "train.py", *overrides, f"hydra.run.dir={run}", f"paths.log_dir={tmp_path}/logs"],
+                            cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True)  # its own process group: the job
+    seen, output = 0, []
+    try:
+        for line in proc.stdout:
+            output.append(line)
+            seen = max(seen, _plain_progress_steps(line) or 0)
+            if seen >= 3:
+                os.killpg(proc.pid, signal.SIGTERM)  # train.py and its loader worker alike
+                break
+        output.extend(proc.stdout)
+        proc.wait(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=60)
+    log = "".join(output[-40:])
+    assert seen >= 3, log
+    assert proc.returncode == 0, log
+    assert "killed by signal" not in "".join(output)
+    last = load_checkpoint(run / "checkpoints" / "last.ckpt")
+    assert seen <= last["global_step"] < 200, log  # written at the step the signal arrived, not at the end

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import signal
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -24,6 +25,20 @@ from .splits import read_split_file, split_file
 STAGES = ("train", "val", "test")
 
 log = logging.getLogger(__name__)
+
+
+def ignore_stop_signals(worker_id: int) -> None:
+    """A loader worker's init: SIGTERM and SIGUSR1 are the training process's to handle, not the worker's.
+
+    A batch system (SLURM's scancel, systemd) signals every process of the job, the loader workers with
+    the training process. A worker killed by it made PyTorch raise "DataLoader worker ... is killed by
+    signal" in the training process, in the middle of writing the stop checkpoint. Ignoring them, the
+    workers stay until the training process has written last.ckpt and shuts them down (or they see it
+    gone, within 5 s); SIGINT (Ctrl-C) they already leave to it.
+    """
+    for signum in (signal.SIGTERM, getattr(signal, "SIGUSR1", None)):
+        if signum is not None:
+            signal.signal(signum, signal.SIG_IGN)
 
 
 class _FramesDataModule(L.LightningDataModule):
@@ -85,7 +100,8 @@ class _FramesDataModule(L.LightningDataModule):
         return DataLoader(ds, batch_size=self.batch_size if train else self.eval_batch_size,
                           sampler=EpochSeededSampler(len(ds), shuffle=train, seed=self.seed),
                           num_workers=self.num_workers, persistent_workers=self.persistent_workers,
-                          pin_memory=self.pin_memory, drop_last=False)
+                          pin_memory=self.pin_memory, drop_last=False,
+                          worker_init_fn=ignore_stop_signals if self.num_workers > 0 else None)
 
     def train_dataloader(self) -> DataLoader:
         return self._loader("train")
