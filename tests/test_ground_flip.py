@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 
@@ -67,3 +69,38 @@ def test_a_constant_mounting_roll_gets_a_net_gradient_only_when_unflipped(frames
         assert grad > 1e-3
     else:
         assert grad < 1e-6
+
+
+def test_the_learned_mounting_starts_at_the_prior_and_rolls_every_frame_alike(frames):
+    torch.manual_seed(0)
+    ground = GroundNet(num_layers=18, learn_mounting=True).eval()
+    with torch.no_grad():
+        out = ground(frames[:, 0])
+        assert out["normal"].tolist() == [[0.0, -1.0, 0.0]] * 2 and out["height"].tolist() == pytest.approx([1.65] * 2)
+        ground.mounting.copy_(torch.tensor([0.0, 0.01, 0.02]))
+        out = ground(frames[:, 0])
+    # N = R_z(0.01) (0, -1, 0) = (sin 0.01, -cos 0.01, 0) for any image: the head is still zero
+    expected = [math.sin(0.01), -math.cos(0.01), 0.0]
+    for normal in out["normal"]:
+        assert normal.tolist() == pytest.approx(expected, abs=1e-6)
+    assert out["height"].tolist() == pytest.approx([1.67] * 2, abs=1e-6)
+    assert "mounting" not in dict(GroundNet(num_layers=18).named_parameters())  # off: the paper's network
+
+
+def test_an_adam_step_moves_the_mounting_by_the_learning_rate_in_radians(frames):
+    """The head's bias moves a constant roll by lr * angle_scale a step (1e-4 * 0.005 rad = 3e-5 deg at the
+    quickstart's units); the mounting, in radians, by lr: 0.0057 deg, 200x faster, towards the true roll."""
+    model = RoadSfMModule(DepthNet(num_layers=18), PoseNet(num_layers=18),
+                          GroundNet(num_layers=18, angle_scale=0.005, learn_mounting=True)).train()
+    images = frames.clone()
+    images[1] = frames[1].flip(-1)
+    roll = torch.tensor(0.87).deg2rad()
+    true_normal = torch.stack([torch.sin(roll), -torch.cos(roll), torch.tensor(0.0)])
+    targets = torch.stack([true_normal, true_normal * torch.tensor([-1.0, 1.0, 1.0])])
+    optimizer = torch.optim.Adam(model.ground_net.parameters(), lr=1e-4)
+    out = model(images, torch.tensor([False, True]))
+    ((out["normal"] - targets) ** 2).sum().backward()
+    optimizer.step()
+    with torch.no_grad():
+        assert model.ground_net.mounting[ROLL].item() == pytest.approx(1e-4, rel=1e-3)  # the roll up, as the truth
+        assert model.ground_net.head[-1].bias[ROLL].item() == pytest.approx(1e-4, rel=1e-3)  # one unit of 0.005 rad

@@ -1,7 +1,7 @@
 # @package _global_
 # The CPU quickstart (README's main command): the default synthetic world (generated on first use),
 # trained at 320x96 for at most 16 minutes on 2 cores (the networks in bf16 where the CPU has native bf16,
-# AMX or AVX512_BF16: 630-740 steps; float32 elsewhere, where bf16 would be 9x slower: BENCHMARKS.md, issue 10),
+# AMX or AVX512_BF16: 630-740 steps; float32 elsewhere, where bf16 was 2-9x slower: BENCHMARKS.md, issue 10),
 # from scratch (no ImageNet weights on an offline machine). The losses are the default loss group's
 # (the paper's plus the road depth-plane term E_r; loss=paper for the paper's alone), the optimizer
 # the paper's; what else differs is how the networks start, so that a metric model gets somewhere in

@@ -1,9 +1,12 @@
 """What this machine runs fast: whether the CPU has native bf16 arithmetic, and the memory layout to use.
 
 bf16 autocast pays on a CPU only with native bf16 matrix instructions (Intel AMX or AVX512_BF16).
-Without them oneDNN has no bf16 kernels for the convolutions and PyTorch falls back to reference
-loops: on an AVX2-only AMD EPYC the quickstart's step took 44 s in bf16 against 4.8 s in float32
-(BENCHMARKS.md, issue 10). So the CPU quickstart asks `cpu_precision()` instead of naming bf16.
+Without them the quickstart's step was slower in bf16 than in float32 on both such machines measured
+(BENCHMARKS.md, issue 10): 44 s against 4.8 s on an AVX2-only AMD EPYC, where oneDNN has no bf16
+kernels and PyTorch falls back to reference loops, and 10.5 s against 5.0 s on an AVX-512 Xeon
+without AVX512_BF16, where oneDNN emulates bf16 (`torch.ops.mkldnn._is_mkldnn_bf16_supported()` is
+True there, so it cannot be the test). So the CPU quickstart asks `cpu_precision()` instead of
+naming bf16.
 
 The channels-last layout is oneDNN's fast path for bf16 on AMX and cuDNN's on tensor cores; in float32
 on that AVX2 machine the plain NCHW layout was x1.15 faster a step. `channels_last: auto` (the model's

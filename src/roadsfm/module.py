@@ -386,6 +386,11 @@ class RoadSfMModule(L.LightningModule):
             self.log("train/homography_pixels", terms["homography_pixels"], batch_size=batch_size)
         if out["height"] is not None:
             self.log("train/height", out["height"].mean(), batch_size=batch_size)
+        mounting = getattr(self.ground_net, "mounting", None)
+        if mounting is not None:  # the learned mounting's curve: pitch, roll (deg), height (m)
+            pitch, roll, height = mounting.detach().float().tolist()
+            self.log_dict({"train/mounting_pitch_deg": math.degrees(pitch), "train/mounting_roll_deg": math.degrees(roll),
+                           "train/mounting_height_m": height}, batch_size=batch_size)
         return terms["total"]
 
     def validation_step(self, batch, batch_idx):

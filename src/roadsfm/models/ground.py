@@ -31,10 +31,15 @@ class GroundNet(nn.Module):
         input_downsample: average-pool the image by this integer factor before the encoder
             (1 = the paper's full resolution). The plane is one global quantity, so a coarser
             input is a cheap option when training time matters.
+        learn_mounting: add one learned residual (dr rad, ds rad, dh m), shared by every frame, to
+            the head's: the camera's mounting against the calibration, a property of the car. It is
+            a parameter in natural units (Adam moves it up to lr rad a step, 0.006 deg at 1e-4),
+            where a constant through the head's last layer moves at most lr * angle_scale a step.
+            It starts at zero, so the prior stays exact at initialisation.
 
     forward(image (B, 3, H, W) in [0, 1]) -> dict of float32 tensors:
         normal (B, 3) unit, in the camera frame; height (B,) metres;
-        residuals (B, 3) (dr rad, ds rad, dh m).
+        residuals (B, 3) (dr rad, ds rad, dh m), the mounting included.
     """
 
     def __init__(
@@ -47,6 +52,7 @@ class GroundNet(nn.Module):
         height_scale: float = HEIGHT_RESIDUAL_SCALE,
         input_downsample: int = 1,
         weights_path: str | None = None,
+        learn_mounting: bool = False,
     ):
         super().__init__()
         prior = torch.as_tensor(normal_prior, dtype=torch.float32)
@@ -65,6 +71,8 @@ class GroundNet(nn.Module):
         self.height_prior = float(height_prior)
         self.register_buffer("residual_scale", torch.tensor([angle_scale, angle_scale, height_scale]), persistent=False)
         self.input_downsample = int(input_downsample)
+        # (dr, ds, dh) of the car's mounting; None keeps the paper's per-frame residuals alone
+        self.mounting = nn.Parameter(torch.zeros(3)) if learn_mounting else None
 
     def forward(self, image: torch.Tensor) -> dict[str, torch.Tensor]:
         if image.dim() != 4 or image.shape[1] != 3:
@@ -74,6 +82,8 @@ class GroundNet(nn.Module):
         pooled = self.encoder(image)[-1].mean(dim=(2, 3))
         # float32 residuals: in bf16 the height 1.65 m would be resolved only to about 8 mm.
         residuals = self.head(pooled).float() * self.residual_scale
+        if self.mounting is not None:
+            residuals = residuals + self.mounting
         # Outside autocast: its bf16 matmul would round the rotated normal to about 3 significant digits.
         with torch.autocast(device_type=residuals.device.type, enabled=False):
             normal, height = ground_plane_from_residuals(residuals, self.normal_prior, self.height_prior)
