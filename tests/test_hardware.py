@@ -60,11 +60,31 @@ def test_the_quickstart_trains_in_the_cpus_precision(tmp_path, monkeypatch, nati
     [("cuda", False, False, True), ("cuda", True, False, True), ("cpu", False, True, False),
      ("cpu", True, True, True), ("cpu", True, False, False)],
 )
-def test_channels_last_on_gpus_and_for_native_bf16_only(monkeypatch, device, bf16, native, expected):
+def test_channels_last_on_gpus_and_for_native_bf16_only_without_avx512(monkeypatch, device, bf16, native, expected):
     monkeypatch.setattr(hardware, "cpu_has_native_bf16", lambda *a: native)
+    monkeypatch.setattr(hardware, "cpu_has_avx512", lambda *a: False)
     assert hardware.prefer_channels_last(device, bf16) is expected
     assert hardware.resolve_channels_last("auto", device, bf16) is expected
     assert hardware.resolve_channels_last(not expected, device, bf16) is (not expected)  # an explicit setting stands
+
+
+@pytest.mark.parametrize("text, avx512", [(AMX_CPUINFO, True), (AVX2_CPUINFO, False), (ARM_CPUINFO, False)])
+def test_avx512_is_read_from_the_cpus_flags(tmp_path, text, avx512):
+    cpuinfo = tmp_path / "cpuinfo"
+    cpuinfo.write_text(text)
+    assert hardware.cpu_has_avx512(cpuinfo) is avx512
+
+
+@pytest.mark.parametrize("bf16", [False, True])
+def test_float32_runs_channels_last_on_an_avx512_cpu_without_native_bf16(monkeypatch, bf16):
+    """The AVX-512 Xeon without bf16 ran a float32 step x1.14-1.17 faster channels-last; the AVX2 EPYC x1.15 slower."""
+    monkeypatch.setattr(hardware, "cpu_has_native_bf16", lambda *a: False)
+    monkeypatch.setattr(hardware, "cpu_has_avx512", lambda *a: True)
+    assert hardware.prefer_channels_last("cpu", bf16) is True
+    model = _module("auto")
+    model._trainer = SimpleNamespace(precision="32-true", strategy=SimpleNamespace(root_device=torch.device("cpu")))
+    model.setup("fit")
+    assert model.channels_last is True and _layouts(model) == {True}
 
 
 def test_a_wrong_layout_setting_names_the_option():
@@ -94,6 +114,7 @@ def _module(channels_last) -> RoadSfMModule:
                                                          ("bf16-mixed", False, False)])
 def test_auto_layout_is_chosen_when_training_sets_up(monkeypatch, precision, native, expected):
     monkeypatch.setattr(hardware, "cpu_has_native_bf16", lambda *a: native)
+    monkeypatch.setattr(hardware, "cpu_has_avx512", lambda *a: False)
     model = _module("auto")
     assert _layouts(model) == {False} and model.channels_last is False  # NCHW until the Trainer's setup
     model._trainer = SimpleNamespace(precision=precision, strategy=SimpleNamespace(root_device=torch.device("cpu")))
@@ -105,6 +126,7 @@ def test_auto_layout_is_chosen_when_training_sets_up(monkeypatch, precision, nat
 
 def test_an_explicit_layout_is_kept_by_setup(monkeypatch):
     monkeypatch.setattr(hardware, "cpu_has_native_bf16", lambda *a: False)
+    monkeypatch.setattr(hardware, "cpu_has_avx512", lambda *a: False)
     model = _module(True)
     assert _layouts(model) == {True}
     model._trainer = SimpleNamespace(precision="32-true", strategy=SimpleNamespace(root_device=torch.device("cpu")))
@@ -117,6 +139,7 @@ def test_an_explicit_layout_is_kept_by_setup(monkeypatch):
 def test_the_predictor_runs_an_auto_model_in_the_layout_of_its_precision(monkeypatch, trained_in, precision, native,
                                                                          expected):
     monkeypatch.setattr(hardware, "cpu_has_native_bf16", lambda *a: native)
+    monkeypatch.setattr(hardware, "cpu_has_avx512", lambda *a: False)
     model = _module("auto")
     model.set_channels_last(trained_in)  # whatever layout training ran in
     predictor = Predictor(model, SPEC, precision=precision)

@@ -26,7 +26,7 @@ frame_ids: ${data.frame_ids}
 camera_height: ${camera_height}
 nonfinite: raise   # raise | skip
 log_images_every_n_epochs: 1
-channels_last: auto          # NHWC on GPUs and for bf16 on CPUs with native bf16, NCHW for float32 on CPUs (roadsfm.hardware); true | false to force
+channels_last: auto          # NHWC on GPUs, on AVX-512 CPUs and for native bf16; NCHW on AVX2 CPUs in float32 (roadsfm.hardware); true | false to force
 ground_warmup_steps: 0       # optimizer steps with the Ground-CNN held at its initial output (the prior)
 fused_photometric: true      # all scales and sources warped and scored at once (the same numbers as the plain loop)
 ground_unflipped: true       # the Ground-CNN sees flipped training samples mirrored back (a mounting roll stays learnable)

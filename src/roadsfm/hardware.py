@@ -8,9 +8,10 @@ without AVX512_BF16, where oneDNN emulates bf16 (`torch.ops.mkldnn._is_mkldnn_bf
 True there, so it cannot be the test). So the CPU quickstart asks `cpu_precision()` instead of
 naming bf16.
 
-The channels-last layout is oneDNN's fast path for bf16 on AMX and cuDNN's on tensor cores; in float32
-on that AVX2 machine the plain NCHW layout was x1.15 faster a step. `channels_last: auto` (the model's
-default) follows `prefer_channels_last`.
+The channels-last layout is oneDNN's fast path for bf16 on AMX and cuDNN's on tensor cores. In float32
+it depends on the vector width: on the AVX2 EPYC the plain NCHW layout was x1.15 faster a step, on the
+AVX-512 Xeon channels-last was x1.14-1.17 faster (A/B in one session, BENCHMARKS.md, issue 10).
+`channels_last: auto` (the model's default) follows `prefer_channels_last`.
 """
 
 from __future__ import annotations
@@ -51,6 +52,15 @@ def cpu_has_native_bf16(cpuinfo: str | Path = CPUINFO) -> bool:
     return any(flag in flags for flag in NATIVE_BF16_FLAGS)
 
 
+@functools.cache
+def cpu_has_avx512(cpuinfo: str | Path = CPUINFO) -> bool:
+    """True if the CPU has AVX-512 (avx512f); without a cpuinfo file, ATen's dispatch level says."""
+    flags = cpu_flags(cpuinfo)
+    if flags is None:
+        return torch.backends.cpu.get_cpu_capability() == "AVX512"
+    return "avx512f" in flags
+
+
 def cpu_precision() -> str:
     """Lightning's precision for CPU training here: `bf16-mixed` with native bf16, else `32-true`.
 
@@ -60,10 +70,11 @@ def cpu_precision() -> str:
 
 
 def prefer_channels_last(device_type: str, bf16: bool) -> bool:
-    """Channels-last on GPUs, and on CPUs for bf16 with native bf16; NCHW otherwise (float32 on a CPU)."""
+    """Channels-last on GPUs, on CPUs with AVX-512, and for bf16 with native bf16; NCHW otherwise
+    (float32 on an AVX2 CPU)."""
     if device_type == "cuda":
         return True
-    return bool(bf16) and cpu_has_native_bf16()
+    return cpu_has_avx512() or (bool(bf16) and cpu_has_native_bf16())
 
 
 def check_channels_last(setting) -> bool | str:
