@@ -19,6 +19,12 @@ AVX2_CPUINFO = "processor\t: 0\nvendor_id\t: AuthenticAMD\nflags\t\t: fpu sse2 a
 ARM_CPUINFO = "processor\t: 0\nFeatures\t: fp asimd bf16 i8mm\n"
 
 
+def _cpu(monkeypatch, native: bool, avx512: bool) -> None:
+    """The layout tests' CPU: with or without native bf16 and AVX-512, whatever this machine has."""
+    monkeypatch.setattr(hardware, "cpu_has_native_bf16", lambda *a: native)
+    monkeypatch.setattr(hardware, "cpu_has_avx512", lambda *a: avx512)
+
+
 @pytest.mark.parametrize("text, native", [(AMX_CPUINFO, True), (AVX2_CPUINFO, False), (ARM_CPUINFO, False)])
 def test_native_bf16_is_read_from_the_cpus_flags(tmp_path, text, native):
     cpuinfo = tmp_path / "cpuinfo"
@@ -61,8 +67,7 @@ def test_the_quickstart_trains_in_the_cpus_precision(tmp_path, monkeypatch, nati
      ("cpu", True, True, True), ("cpu", True, False, False)],
 )
 def test_channels_last_on_gpus_and_for_native_bf16_only_without_avx512(monkeypatch, device, bf16, native, expected):
-    monkeypatch.setattr(hardware, "cpu_has_native_bf16", lambda *a: native)
-    monkeypatch.setattr(hardware, "cpu_has_avx512", lambda *a: False)
+    _cpu(monkeypatch, native=native, avx512=False)
     assert hardware.prefer_channels_last(device, bf16) is expected
     assert hardware.resolve_channels_last("auto", device, bf16) is expected
     assert hardware.resolve_channels_last(not expected, device, bf16) is (not expected)  # an explicit setting stands
@@ -78,8 +83,7 @@ def test_avx512_is_read_from_the_cpus_flags(tmp_path, text, avx512):
 @pytest.mark.parametrize("bf16", [False, True])
 def test_float32_runs_channels_last_on_an_avx512_cpu_without_native_bf16(monkeypatch, bf16):
     """The AVX-512 Xeon without bf16 ran a float32 step x1.14-1.17 faster channels-last; the AVX2 EPYC x1.15 slower."""
-    monkeypatch.setattr(hardware, "cpu_has_native_bf16", lambda *a: False)
-    monkeypatch.setattr(hardware, "cpu_has_avx512", lambda *a: True)
+    _cpu(monkeypatch, native=False, avx512=True)
     assert hardware.prefer_channels_last("cpu", bf16) is True
     model = _module("auto")
     model._trainer = SimpleNamespace(precision="32-true", strategy=SimpleNamespace(root_device=torch.device("cpu")))
@@ -113,8 +117,7 @@ def _module(channels_last) -> RoadSfMModule:
 @pytest.mark.parametrize("precision, native, expected", [("32-true", True, False), ("bf16-mixed", True, True),
                                                          ("bf16-mixed", False, False)])
 def test_auto_layout_is_chosen_when_training_sets_up(monkeypatch, precision, native, expected):
-    monkeypatch.setattr(hardware, "cpu_has_native_bf16", lambda *a: native)
-    monkeypatch.setattr(hardware, "cpu_has_avx512", lambda *a: False)
+    _cpu(monkeypatch, native=native, avx512=False)
     model = _module("auto")
     assert _layouts(model) == {False} and model.channels_last is False  # NCHW until the Trainer's setup
     model._trainer = SimpleNamespace(precision=precision, strategy=SimpleNamespace(root_device=torch.device("cpu")))
@@ -125,8 +128,7 @@ def test_auto_layout_is_chosen_when_training_sets_up(monkeypatch, precision, nat
 
 
 def test_an_explicit_layout_is_kept_by_setup(monkeypatch):
-    monkeypatch.setattr(hardware, "cpu_has_native_bf16", lambda *a: False)
-    monkeypatch.setattr(hardware, "cpu_has_avx512", lambda *a: False)
+    _cpu(monkeypatch, native=False, avx512=False)
     model = _module(True)
     assert _layouts(model) == {True}
     model._trainer = SimpleNamespace(precision="32-true", strategy=SimpleNamespace(root_device=torch.device("cpu")))
@@ -138,8 +140,7 @@ def test_an_explicit_layout_is_kept_by_setup(monkeypatch):
 @pytest.mark.parametrize("precision, native, expected", [("32", True, False), ("bf16", True, True), ("bf16", False, False)])
 def test_the_predictor_runs_an_auto_model_in_the_layout_of_its_precision(monkeypatch, trained_in, precision, native,
                                                                          expected):
-    monkeypatch.setattr(hardware, "cpu_has_native_bf16", lambda *a: native)
-    monkeypatch.setattr(hardware, "cpu_has_avx512", lambda *a: False)
+    _cpu(monkeypatch, native=native, avx512=False)
     model = _module("auto")
     model.set_channels_last(trained_in)  # whatever layout training ran in
     predictor = Predictor(model, SPEC, precision=precision)
