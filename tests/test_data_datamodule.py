@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 import torch
 
+import roadsfm.data.synthetic.config  # noqa: F401  (in sys.modules: the tests that fake roadsfm.data.synthetic still read its version)
 from roadsfm.data.datamodule import KittiOdometryDataModule, KittiRawDataModule, SyntheticDataModule, is_world
 from roadsfm.data.io import DatasetError, MissingFileError, write_mask
 from roadsfm.data.splits import SplitEntry, write_split_file
@@ -118,22 +119,43 @@ def test_synthetic_datamodule_reads_a_written_world_without_generating(tmp_path,
 
 
 def test_synthetic_datamodule_generates_through_ensure_world(tmp_path, monkeypatch):
-    calls = []
+    calls, rendered = [], set()
 
-    def ensure_world(root, config):
-        calls.append((Path(root), config))
-        return make_world(Path(root) / f"{config.name}-cafe1234")
+    def ensure_world(root, config, splits):
+        calls.append((Path(root), config, splits))
+        rendered.update(splits)
+        path = Path(root) / f"{config.name}-cafe1234"
+        if not path.exists():
+            make_world(path)
+        meta = json.loads((path / "world.json").read_text())
+        (path / "world.json").write_text(json.dumps({**meta, "rendered_splits": sorted(rendered)}))
+        return path
 
     fake = types.ModuleType("roadsfm.data.synthetic")
     fake.ensure_world = ensure_world
     fake.preset = lambda name: types.SimpleNamespace(name=name, replace=lambda **kw: types.SimpleNamespace(name=name, **kw))
     monkeypatch.setitem(sys.modules, "roadsfm.data.synthetic", fake)
     dm = SyntheticDataModule(tmp_path / "cache", preset="tiny", world={"seed": 3}, height=64, width=160, num_workers=0)
-    dm.prepare_data()
-    dm.setup("test")
-    assert len(calls) == 1 and calls[0][0] == tmp_path / "cache" and calls[0][1].seed == 3
+    dm.prepare_data()  # without a Trainer: training's splits
+    dm.setup("fit")
+    assert [c[2] for c in calls] == [("train", "val")]
+    dm.setup("test")  # the test split is asked for when the test dataset is built
+    assert [c[2] for c in calls] == [("train", "val"), ("test",)]
+    assert all(c[0] == tmp_path / "cache" and c[1].seed == 3 for c in calls)
     assert dm.world_dir == tmp_path / "cache" / "tiny-cafe1234" and is_world(dm.world_dir)
     assert len(dm.dataset("test")) == 8
+
+
+def test_a_world_folder_first_used_for_training_gets_its_test_split_when_evaluated(tmp_path):
+    from roadsfm.data.synthetic import generate_world, preset, rendered_splits
+
+    world = generate_world(tmp_path / "w", preset("tiny").replace(train_frames=(4,), val_frames=(4,), test_frames=(5,)),
+                           progress=False, splits=("train", "val"))
+    with pytest.raises(DatasetError, match=r"not rendered its split\(s\) \['test'\].*generate=False"):
+        SyntheticDataModule(world, generate=False, height=64, width=160, num_workers=0, test_frame_ids=[0]).setup("test")
+    dm = SyntheticDataModule(world, height=64, width=160, num_workers=0, test_frame_ids=[0])
+    dm.setup("test")
+    assert rendered_splits(world) == ("train", "val", "test") and len(dm.dataset("test")) == 5
 
 
 def test_synthetic_datamodule_without_a_world_and_no_generation(tmp_path):

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from roadsfm.data.synthetic import WorldConfig, ensure_world, generate_world, is_complete, preset, world_path
+from roadsfm.data.synthetic import WorldConfig, add_splits, ensure_world, generate_world, is_complete, preset, rendered_splits, world_path
 from roadsfm.data.synthetic.trajectory import speed_profile
 
 MICRO = WorldConfig(name="micro", width=64, height=32, train_frames=(3,), val_frames=(), test_frames=(4,), seed=3,
@@ -56,6 +56,61 @@ def test_ensure_world_regenerates_an_incomplete_world(tmp_path):
     (path / "odometry" / "sequences" / "00" / "image_2" / "000001.png").unlink()  # as if killed mid-way
     ensure_world(tmp_path, MICRO)
     assert is_complete(path) and (path / "odometry" / "sequences" / "00" / "image_2" / "000001.png").is_file()
+
+
+# train, val and test on three sequences of their own (MICRO's val reuses its test sequence)
+SPLIT3 = MICRO.replace(train_frames=(3,), val_frames=(3,), test_frames=(4,))
+
+
+def test_a_world_rendered_split_by_split_is_byte_identical_to_one_rendered_whole(tmp_path):
+    whole = tree_digest(generate_world(tmp_path / "whole", SPLIT3, progress=False))
+    part = generate_world(tmp_path / "part", SPLIT3, progress=False, splits=("train", "val"))
+    assert rendered_splits(part) == ("train", "val") and is_complete(part, ("train", "val")) and not is_complete(part)
+    assert not (part / "odometry" / "sequences" / "02").exists()
+    assert not (part / "splits" / "synthetic_odom" / "test_files.txt").exists()
+    train_image = part / "odometry" / "sequences" / "00" / "image_2" / "000001.png"
+    stamp = train_image.stat().st_mtime_ns
+    add_splits(part, SPLIT3, ("test",), progress=False)
+    assert train_image.stat().st_mtime_ns == stamp  # what was there is not rendered again
+    assert is_complete(part) and not list(part.glob(".add-*"))
+    assert tree_digest(part) == whole
+
+
+def test_ensure_world_renders_only_the_splits_asked_for_and_adds_the_rest_later(tmp_path):
+    path = ensure_world(tmp_path, SPLIT3, progress=False, splits=("train", "val"))
+    assert rendered_splits(path) == ("train", "val")
+    assert ensure_world(tmp_path, SPLIT3, progress=False, splits="val") == path and rendered_splits(path) == ("train", "val")
+    ensure_world(tmp_path, SPLIT3, progress=False, splits=("test",))
+    assert rendered_splits(path) == ("train", "val", "test")
+    assert (path / "odometry" / "sequences" / "02" / "image_2" / "000003.png").is_file()
+    with pytest.raises(ValueError, match="splits must be among"):
+        ensure_world(tmp_path, SPLIT3, splits=("training",))
+
+
+def test_an_interrupted_add_splits_leaves_the_world_as_it_was(tmp_path, monkeypatch):
+    from roadsfm.data.synthetic import writer
+
+    path = generate_world(tmp_path / "w", SPLIT3, progress=False, splits=("train", "val"))
+    before = tree_digest(path)
+
+    def killed(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(writer, "_render_all", killed)
+    with pytest.raises(KeyboardInterrupt):
+        add_splits(path, SPLIT3, ("test",), progress=False)
+    assert tree_digest(path) == before and not list(path.glob(".add-*"))
+    monkeypatch.undo()
+    add_splits(path, SPLIT3, ("test",), progress=False)
+    assert is_complete(path)
+
+
+def test_add_splits_refuses_a_folder_that_is_not_that_world(tmp_path):
+    path = generate_world(tmp_path / "w", SPLIT3, progress=False, splits=("train",))
+    with pytest.raises(ValueError, match="config hash"):
+        add_splits(path, SPLIT3.replace(seed=9), ("test",), progress=False)
+    with pytest.raises(ValueError, match="not a complete synthetic world"):
+        add_splits(tmp_path / "nothing", SPLIT3, ("test",), progress=False)
 
 
 def test_ensure_world_from_two_concurrent_callers_generates_once(tmp_path, monkeypatch):

@@ -1,5 +1,6 @@
 # The embedded procedural road world (KITTI odometry layout, exact GT). Generated on first use
-# into ${paths.data_dir}/synthetic/<preset>-<hash>/ and never regenerated once complete.
+# into ${paths.data_dir}/synthetic/<preset>-<hash>/ and never regenerated once complete; only the
+# splits a command reads are rendered (train and val for training, test when evaluate.py needs it).
 # data.root=DIR reads a world that `python -m roadsfm.data.synthetic --out DIR` wrote.
 _target_: roadsfm.data.datamodule.SyntheticDataModule
 root: ${paths.data_dir}/synthetic

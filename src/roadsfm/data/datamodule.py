@@ -188,12 +188,22 @@ class KittiOdometryDataModule(_FramesDataModule):
 
 # where a synthetic world keeps its split lists, inside the world folder
 SYNTHETIC_SPLIT = "synthetic_odom"
+# The world splits a Trainer entry point reads (a cached world renders only these on first use: `python train.py`
+# does not wait for the test sequence, which evaluate.py renders when it first needs it).
+ENTRY_SPLITS = {"fit": ("train", "val"), "validate": ("val",), "test": ("test",), "predict": ("test",)}
 
 
 def is_world(path: str | os.PathLike) -> bool:
     """A complete synthetic world folder (what the generator CLI writes, world.json last)."""
     path = Path(path)
     return (path / "world.json").is_file() and (path / "odometry" / "sequences").is_dir()
+
+
+def missing_splits(world: Path, splits: Sequence[str]) -> list[str]:
+    """The splits among `splits` whose frames the world folder has not rendered yet (world.json's
+    `rendered_splits`; a world without that key, written whole or by hand, holds all it lists)."""
+    rendered = json.loads((Path(world) / "world.json").read_text()).get("rendered_splits")
+    return [] if rendered is None else [s for s in splits if s not in rendered]
 
 
 def check_generator_version(path: Path) -> int:
@@ -258,6 +268,7 @@ class SyntheticDataModule(_FramesDataModule):
         self.generate = bool(generate)
         self.files = {"train": train_file, "val": val_file, "test": test_file}
         self.world_dir: Path | None = None
+        self.cached = False  # True: world_dir is ensure_world's cache, which renders missing splits on demand
 
     def world_config(self):
         from .synthetic import preset as make_preset
@@ -266,34 +277,48 @@ class SyntheticDataModule(_FramesDataModule):
         return cfg.replace(**self.world_overrides) if self.world_overrides else cfg
 
     def prepare_data(self) -> None:
-        # generation is done once, on rank 0, before setup (Lightning's contract for downloads)
-        self._resolve_world()
+        # generation is done once, on rank 0, before setup (Lightning's contract for downloads), of the
+        # splits the Trainer's entry point reads (all of training's without a Trainer)
+        fn = getattr(getattr(getattr(self.trainer, "state", None), "fn", None), "value", None)
+        self._resolve_world(ENTRY_SPLITS.get(fn, ENTRY_SPLITS["fit"]))
 
-    def resolve_world(self) -> Path:
-        """The world folder (found, or generated on first call when allowed)."""
-        return self._resolve_world()
+    def resolve_world(self, splits: Sequence[str] = ENTRY_SPLITS["fit"]) -> Path:
+        """The world folder, found or generated on first call when allowed, with `splits` rendered: a world
+        that lacks them (generated for training, which renders train and val only) gets them added."""
+        return self._resolve_world(tuple(splits))
 
-    def _resolve_world(self) -> Path:
-        if self.world_dir is not None:
-            return self.world_dir
-        if is_world(self.root):
+    def _resolve_world(self, splits: tuple[str, ...] = ()) -> Path:
+        if self.world_dir is None and is_world(self.root):
             check_generator_version(self.root)
             self.world_dir = self.root
-        elif not self.generate:
+        if self.world_dir is not None and not self.cached:  # a world folder given as root
+            missing = missing_splits(self.world_dir, splits)
+            if missing and not self.generate:
+                raise DatasetError(f"the synthetic world {self.world_dir} has not rendered its split(s) {missing} "
+                                   "(it was first used for training) and generate=False: allow generation to render them")
+            if missing:
+                from .synthetic import complete_world
+
+                complete_world(self.world_dir, splits)
+            return self.world_dir
+        if self.world_dir is None and not self.generate:
             raise DatasetError(f"no synthetic world at {self.root} (no world.json / odometry/sequences) and "
                                "generate=False; write one with `python -m roadsfm.data.synthetic --out DIR`")
-        else:
+        if self.world_dir is None or missing_splits(self.world_dir, splits):
             from .synthetic import ensure_world
 
-            self.world_dir = Path(ensure_world(self.root, self.world_config()))
+            self.world_dir = Path(ensure_world(self.root, self.world_config(), splits=splits or ENTRY_SPLITS["fit"]))
+            self.cached = True
         return self.world_dir
 
     def world_info(self) -> dict:
         """The world's world.json."""
         return json.loads((self._resolve_world() / "world.json").read_text())
 
+
+
     def _make_dataset(self, stage: str) -> FrameTupleDataset:
-        world = self._resolve_world()
+        world = self._resolve_world((stage,))
         entries = read_split_file(split_file(world / "splits", SYNTHETIC_SPLIT, self.files[stage]))
         return KittiOdometryDataset(world / "odometry", entries, self.height, self.width, camera="color",
                                     **self._dataset_kwargs(stage))

@@ -180,17 +180,18 @@ class EvaluationData:
         self.dm = datamodule
         self.size = (int(datamodule.height), int(datamodule.width))
         self.kind = type(datamodule).__name__
-        datamodule.prepare_data()
         if self.kind == "SyntheticDataModule":
-            world = datamodule.resolve_world()
+            world = datamodule.resolve_world(("test",))  # a cached world renders its test split on first use
             self.layout = KittiOdometryLayout(world / "odometry")
             info = datamodule.world_info()
             folder_of = {seq["id"]: seq["odometry"] for seq in info["sequences"]}
             self.sequences = [folder_of[s] for s in info["splits"]["test"]]
         elif self.kind == "KittiOdometryDataModule":
+            datamodule.prepare_data()
             self.layout = KittiOdometryLayout(datamodule.root, camera=datamodule.camera)
             self.sequences = list(KITTI_VO_SEQUENCES)
         elif self.kind == "KittiRawDataModule":
+            datamodule.prepare_data()
             self.layout = KittiRawLayout(datamodule.root, image_ext=datamodule.image_ext)
             self.sequences = []
         else:

@@ -168,6 +168,15 @@ class WorldConfig:
         d["lidar_splits"] = list(d["lidar_splits"])
         return d
 
+    @classmethod
+    def from_dict(cls, values: dict) -> "WorldConfig":
+        """The config whose `to_dict` is `values` (world.json's `config`)."""
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"unknown world config keys {unknown}")
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
+
     def short_hash(self) -> str:
         """8 hex digits identifying the world's content (used as the cache folder suffix)."""
         blob = json.dumps(self.to_dict(), sort_keys=True).encode()

@@ -17,11 +17,15 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from ...atomic import atomic_write_text
 from . import lidar
 from .config import FRAME_RATE_HZ, GENERATOR_VERSION, WorldConfig
 from .world import SequenceWorld
 
 COMPLETE_MARKER = "COMPLETE"  # written last; a world folder without it is incomplete
+# A world's splits, each a set of sequences. They are rendered on demand: training needs train and val,
+# evaluation the test split (world.json's `rendered_splits`; a world written whole has all three).
+SPLITS = ("train", "val", "test")
 STEREO_BASELINE = 0.54  # m, KITTI's colour/grey stereo baseline (P1, P3 are written for completeness only)
 CALIB_TIME = "01-Jan-2011 00:00:00"
 
@@ -109,8 +113,31 @@ def drive_name(config: WorldConfig, seq: int) -> str:
     return f"{config.raw_date}_drive_{seq + 1:04d}_sync"
 
 
-def is_complete(path: Path) -> bool:
-    return (Path(path) / COMPLETE_MARKER).is_file()
+def _check_splits(splits) -> tuple[str, ...]:
+    splits = (splits,) if isinstance(splits, str) else tuple(splits)
+    unknown = [s for s in splits if s not in SPLITS]
+    if unknown:
+        raise ValueError(f"splits must be among {SPLITS}, got {unknown}")
+    return tuple(s for s in SPLITS if s in splits)  # canonical order, no repeats
+
+
+def rendered_splits(path: str | os.PathLike) -> tuple[str, ...]:
+    """The splits whose frames the world at `path` holds: world.json's `rendered_splits`, or all of them for a
+    world written whole by an earlier version; () for a folder without the COMPLETE marker."""
+    path = Path(path)
+    if not (path / COMPLETE_MARKER).is_file():
+        return ()
+    meta = json.loads((path / "world.json").read_text())
+    return _check_splits(meta.get("rendered_splits", SPLITS))
+
+
+def is_complete(path: str | os.PathLike, splits=SPLITS) -> bool:
+    """Whether `path` is a finished world (its COMPLETE marker) holding the frames of every split in `splits`
+    (() asks for the marker alone)."""
+    splits = _check_splits(splits)
+    if not (Path(path) / COMPLETE_MARKER).is_file():
+        return False
+    return set(splits) <= set(rendered_splits(path))
 
 
 def _layout(root: Path, config: WorldConfig, seq: int) -> tuple[Path, Path]:
@@ -118,9 +145,32 @@ def _layout(root: Path, config: WorldConfig, seq: int) -> tuple[Path, Path]:
     return root / "odometry" / "sequences" / f"{seq:02d}", root / "raw" / config.raw_date / drive_name(config, seq)
 
 
-def _write_sequence_meta(root: Path, config: WorldConfig, seq: int, n_frames: int) -> dict:
-    """Folders and per-sequence files (calib, times, poses, planes, timestamps); returns the world.json entry."""
+def _write_sequence_meta(root: Path, config: WorldConfig, seq: int, n_frames: int, write: bool = True) -> dict:
+    """Folders and per-sequence files (calib, times, poses, planes, timestamps); returns the world.json entry.
+    write=False: the entry alone (a sequence of a split not rendered yet)."""
     world = SequenceWorld(config, seq, n_frames)
+    if write:
+        _write_sequence_files(root, config, world, seq, n_frames)
+    traj = world.trajectory
+    steps = np.linalg.norm(np.diff(traj.world_T_cam[:, :3, 3], axis=0), axis=1)
+    return {
+        "id": seq,
+        "odometry": f"{seq:02d}",
+        "raw_date": config.raw_date,
+        "raw_drive": drive_name(config, seq),
+        "frames": n_frames,
+        "path_length_m": float(steps.sum()),
+        "stopped_frames": int(np.sum(steps < 0.05)),
+        "lanes": world.road.n_lanes,
+        "road_width_m": world.road.width,
+        "parking": list(world.road.parking),
+        "static_objects": len(world.static),
+        "moving_vehicles": len(world.traffic.s0),
+        "lidar": config.has_lidar(seq),
+    }
+
+
+def _write_sequence_files(root: Path, config: WorldConfig, world: SequenceWorld, seq: int, n_frames: int) -> None:
     odo, drive = _layout(root, config, seq)
     subs = [odo / k for k in ("image_2", "depth_2", "road_2", "dynamic_2")]
     subs += [drive / "image_02" / "data", drive / "road_02" / "data", drive / "oxts"]
@@ -141,22 +191,6 @@ def _write_sequence_meta(root: Path, config: WorldConfig, seq: int, n_frames: in
     stamps = _timestamps(config.raw_date, n_frames)
     for sub in ("image_02", "road_02", "oxts") + (("velodyne_points",) if config.has_lidar(seq) else ()):
         (drive / sub / "timestamps.txt").write_text(stamps)
-    steps = np.linalg.norm(np.diff(traj.world_T_cam[:, :3, 3], axis=0), axis=1)
-    return {
-        "id": seq,
-        "odometry": f"{seq:02d}",
-        "raw_date": config.raw_date,
-        "raw_drive": drive_name(config, seq),
-        "frames": n_frames,
-        "path_length_m": float(steps.sum()),
-        "stopped_frames": int(np.sum(steps < 0.05)),
-        "lanes": world.road.n_lanes,
-        "road_width_m": world.road.width,
-        "parking": list(world.road.parking),
-        "static_objects": len(world.static),
-        "moving_vehicles": len(world.traffic.s0),
-        "lidar": config.has_lidar(seq),
-    }
 
 
 _WORLDS: dict = {}  # per process: the SequenceWorld of the last (config, seq), reused across chunks
@@ -190,9 +224,11 @@ def _write_frames(root: Path, config: WorldConfig, seq: int, n_frames: int, firs
 CHUNK_FRAMES = 25  # frames a task in parallel generation: amortises building the sequence (~0.2 s)
 
 
-def _render_all(root: Path, config: WorldConfig, bar) -> None:
+def _render_all(root: Path, config: WorldConfig, bar, seqs: list[int]) -> None:
     frames = config.all_frames
-    tasks = [(seq, n, f0, min(f0 + CHUNK_FRAMES, n)) for seq, n in enumerate(frames) for f0 in range(0, n, CHUNK_FRAMES)]
+    tasks = [(seq, frames[seq], f0, min(f0 + CHUNK_FRAMES, frames[seq])) for seq in seqs for f0 in range(0, frames[seq], CHUNK_FRAMES)]
+    if not tasks:
+        return
     if config.workers <= 1 or len(tasks) == 1:
         for seq, n, f0, f1 in tasks:
             bar.update(_write_frames(root, config, seq, n, f0, f1))
@@ -237,12 +273,41 @@ def _torch_threads(n: int):
         torch.set_num_threads(old)
 
 
-def generate_world(out_dir: str | os.PathLike, config: WorldConfig, progress: bool = True) -> Path:
+def _split_ids(config: WorldConfig, splits: tuple[str, ...], done: tuple[str, ...] = ()) -> list[int]:
+    """The sequences that rendering `splits` adds to a world holding the splits `done`."""
+    ids = config.split_sequences()
+    have = {i for s in done for i in ids[s]}
+    return sorted({i for s in splits for i in ids[s]} - have)
+
+
+def _world_meta(config: WorldConfig, sequences: list[dict], K: np.ndarray, splits: tuple[str, ...]) -> str:
+    meta = {
+        "name": config.name,
+        "generator_version": GENERATOR_VERSION,
+        "config": config.to_dict(),
+        "hash": config.short_hash(),
+        "splits": config.split_sequences(),
+        "rendered_splits": list(splits),
+        "sequences": sequences,
+        "image_size": {"width": config.width, "height": config.height},
+        "K": K.tolist(),
+        "camera_height": config.camera_height,
+        "frame_rate_hz": FRAME_RATE_HZ,
+    }
+    return json.dumps(meta, indent=2, sort_keys=True) + "\n"
+
+
+def generate_world(out_dir: str | os.PathLike, config: WorldConfig, progress: bool = True, splits=SPLITS) -> Path:
     """Render `config` into out_dir (odometry/, raw/, splits/, world.json); returns out_dir.
 
+    splits: which splits' sequences to render (default all); `add_splits` renders the others later, and
+    the frames come out the same either way (each sequence is seeded by the world's seed and its index).
     Atomic: everything goes into a temporary sibling folder, the COMPLETE marker is written last,
     then the folder is renamed into place (replacing an existing out_dir).
     """
+    splits = _check_splits(splits)
+    if not splits:
+        raise ValueError("splits must name at least one of train, val, test")
     out_dir = Path(out_dir).absolute()
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = out_dir.parent / f".{out_dir.name}.tmp-{os.getpid()}"
@@ -257,25 +322,15 @@ def generate_world(out_dir: str | os.PathLike, config: WorldConfig, progress: bo
             K = config.intrinsics()
             write_raw_calib(date_dir, K, config.width, config.height)
             frames = config.all_frames
-            bar = tqdm(total=sum(frames), desc=f"synthetic world {out_dir.name}", unit="frame", disable=not progress)
-            sequences = [_write_sequence_meta(tmp, config, i, n) for i, n in enumerate(frames)]
-            _render_all(tmp, config, bar)
+            render = _split_ids(config, splits)
+            bar = tqdm(total=sum(frames[i] for i in render), desc=f"synthetic world {out_dir.name}", unit="frame",
+                       disable=not progress)
+            sequences = [_write_sequence_meta(tmp, config, i, n, write=i in render) for i, n in enumerate(frames)]
+            _render_all(tmp, config, bar, render)
             bar.close()
             seqs = config.split_sequences()
-            _write_splits(tmp, config, seqs)
-            meta = {
-                "name": config.name,
-                "generator_version": GENERATOR_VERSION,
-                "config": config.to_dict(),
-                "hash": config.short_hash(),
-                "splits": seqs,
-                "sequences": sequences,
-                "image_size": {"width": config.width, "height": config.height},
-                "K": K.tolist(),
-                "camera_height": config.camera_height,
-                "frame_rate_hz": FRAME_RATE_HZ,
-            }
-            (tmp / "world.json").write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
+            _write_splits(tmp, config, {s: seqs[s] for s in splits})
+            (tmp / "world.json").write_text(_world_meta(config, sequences, K, splits))
             (tmp / COMPLETE_MARKER).write_text(config.short_hash() + "\n")
         if out_dir.exists():
             old = out_dir.parent / f".{out_dir.name}.old-{os.getpid()}"
@@ -292,25 +347,101 @@ def generate_world(out_dir: str | os.PathLike, config: WorldConfig, progress: bo
     return out_dir
 
 
+def add_splits(path: str | os.PathLike, config: WorldConfig, splits, progress: bool = True) -> Path:
+    """Render the sequences of `splits` that the complete world at `path` (of `config`) lacks; returns path.
+
+    They are rendered into a temporary folder inside the world and moved into place, then the split files
+    are written, and world.json's `rendered_splits` last: an interrupted call leaves the world as it was
+    (the next call renders those sequences again). Callers serialise with ensure_world's lock.
+    """
+    path = Path(path).absolute()
+    splits = _check_splits(splits)
+    done = rendered_splits(path)
+    if not done:
+        raise ValueError(f"{path} is not a complete synthetic world (no {COMPLETE_MARKER} marker)")
+    meta = json.loads((path / "world.json").read_text())
+    if meta.get("hash") != config.short_hash():
+        raise ValueError(f"{path} holds the world of config hash {meta.get('hash')}, not {config.short_hash()}")
+    new = tuple(s for s in splits if s not in done)
+    if not new:
+        return path
+    start = time.time()
+    tmp = path / f".add-{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    try:
+        render = _split_ids(config, new, done)
+        frames = config.all_frames
+        with _torch_threads(config.threads):
+            bar = tqdm(total=sum(frames[i] for i in render), desc=f"synthetic world {path.name} ({', '.join(new)})",
+                       unit="frame", disable=not progress)
+            for i in render:
+                _write_sequence_meta(tmp, config, i, frames[i])
+            _render_all(tmp, config, bar, render)
+            bar.close()
+        for i in render:
+            odo, drive = _layout(Path(), config, i)
+            for rel in (odo, drive, Path("odometry") / "poses" / f"{i:02d}.txt"):
+                dst = path / rel
+                if dst.is_dir():
+                    shutil.rmtree(dst)  # left by an interrupted call
+                dst.parent.mkdir(parents=True, exist_ok=True)
+                (tmp / rel).replace(dst)
+        _write_splits(path, config, {s: config.split_sequences()[s] for s in new})
+        meta["rendered_splits"] = list(_check_splits(done + new))
+        atomic_write_text(path / "world.json", json.dumps(meta, indent=2, sort_keys=True) + "\n")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    if progress:
+        print(f"added the {', '.join(new)} split(s) to {path} in {time.time() - start:.1f} s")
+    return path
+
+
 def world_path(root: str | os.PathLike, config: WorldConfig) -> Path:
     """Where ensure_world keeps `config`: root/<name>-<short hash>."""
     return Path(root).absolute() / f"{config.name}-{config.short_hash()}"
 
 
-def ensure_world(root: str | os.PathLike, config: WorldConfig, progress: bool = True) -> Path:
-    """The cached world of `config` under root, generated if missing or incomplete, never regenerated
-    when complete. Safe for concurrent callers (e.g. DDP ranks): an exclusive flock on
-    root/.<name>-<hash>.lock serialises them, and whoever comes second finds the world complete."""
-    path = world_path(root, config)
-    if is_complete(path):
-        return path
+@contextlib.contextmanager
+def _world_lock(path: Path):
+    """An exclusive flock on path's sibling .<name>.lock: one process at a time writes the world at path."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    lock_path = path.parent / f".{path.name}.lock"
-    with open(lock_path, "a+") as lock:
+    with open(path.parent / f".{path.name}.lock", "a+") as lock:
         fcntl.flock(lock.fileno(), fcntl.LOCK_EX)
         try:
-            if not is_complete(path):
-                generate_world(path, config, progress=progress)
+            yield
         finally:
             fcntl.flock(lock.fileno(), fcntl.LOCK_UN)
+
+
+def complete_world(path: str | os.PathLike, splits=SPLITS, progress: bool = True) -> Path:
+    """The complete world folder at `path` with `splits` rendered: the ones it lacks are added from its own
+    world.json config (a cached world first used for training gets its test split this way)."""
+    path = Path(path).absolute()
+    splits = _check_splits(splits)
+    if is_complete(path, splits):
+        return path
+    if not is_complete(path, ()):
+        raise ValueError(f"{path} is not a complete synthetic world (no {COMPLETE_MARKER} marker); regenerate it")
+    with _world_lock(path):
+        if not is_complete(path, splits):
+            config = WorldConfig.from_dict(json.loads((path / "world.json").read_text())["config"])
+            add_splits(path, config, splits, progress=progress)
+    return path
+
+
+def ensure_world(root: str | os.PathLike, config: WorldConfig, progress: bool = True, splits=SPLITS) -> Path:
+    """The cached world of `config` under root holding `splits` (default all): generated with just those if
+    missing or incomplete, the missing splits added if it lacks them (`add_splits`), never regenerated when
+    complete. Safe for concurrent callers (e.g. DDP ranks): an exclusive flock on root/.<name>-<hash>.lock
+    serialises them, and whoever comes second finds the world complete."""
+    splits = _check_splits(splits)
+    path = world_path(root, config)
+    if is_complete(path, splits):
+        return path
+    with _world_lock(path):
+        if not is_complete(path, ()):
+            generate_world(path, config, progress=progress, splits=splits)
+        elif not is_complete(path, splits):
+            add_splits(path, config, splits, progress=progress)
     return path
