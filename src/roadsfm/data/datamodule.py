@@ -315,8 +315,6 @@ class SyntheticDataModule(_FramesDataModule):
         """The world's world.json."""
         return json.loads((self._resolve_world() / "world.json").read_text())
 
-
-
     def _make_dataset(self, stage: str) -> FrameTupleDataset:
         world = self._resolve_world((stage,))
         entries = read_split_file(split_file(world / "splits", SYNTHETIC_SPLIT, self.files[stage]))

@@ -135,9 +135,8 @@ def is_complete(path: str | os.PathLike, splits=SPLITS) -> bool:
     """Whether `path` is a finished world (its COMPLETE marker) holding the frames of every split in `splits`
     (() asks for the marker alone)."""
     splits = _check_splits(splits)
-    if not (Path(path) / COMPLETE_MARKER).is_file():
-        return False
-    return set(splits) <= set(rendered_splits(path))
+    done = rendered_splits(path)  # () without the marker; a complete world has at least one split
+    return bool(done) and set(splits) <= set(done)
 
 
 def _layout(root: Path, config: WorldConfig, seq: int) -> tuple[Path, Path]:
@@ -352,7 +351,8 @@ def add_splits(path: str | os.PathLike, config: WorldConfig, splits, progress: b
 
     They are rendered into a temporary folder inside the world and moved into place, then the split files
     are written, and world.json's `rendered_splits` last: an interrupted call leaves the world as it was
-    (the next call renders those sequences again). Callers serialise with ensure_world's lock.
+    (the next call renders those sequences again). Callers hold `_world_lock(path)` (ensure_world and
+    complete_world do).
     """
     path = Path(path).absolute()
     splits = _check_splits(splits)
