@@ -58,7 +58,7 @@ def test_evaluate_rejects_unknown_evaluation(tiny_world, tmp_path):
 def test_checkpoint_not_matching_its_config_is_a_clear_error(trained_checkpoint, tmp_path):
     checkpoint = torch.load(trained_checkpoint, weights_only=False)
     checkpoint["roadsfm_config"]["model"]["ground_net"] = None  # config of the ablation, weights of ours
-    checkpoint["roadsfm_config"]["loss"].update(xi=0.0, road_depth=0.0, scale_mode="none")
+    checkpoint["roadsfm_config"]["loss"].update(xi=0.0, road_depth=0.0, vertical=0.0, scale_mode="none")
     bad = tmp_path / "bad.ckpt"
     torch.save(checkpoint, bad)
     with pytest.raises(ValueError, match=r"bad.ckpt does not match the configured model: .*unexpected.*ground_net"):

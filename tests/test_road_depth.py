@@ -156,7 +156,7 @@ def test_paper_loss_config_is_the_papers_energy_and_the_default_adds_the_term(tm
     default = compose_config("train", [], tmp_path / "default")
     assert paper.loss.road_depth == 0.0 and default.loss.road_depth == 0.1
     assert default.loss.road_depth_routing == "both"
-    strip = ("road_depth",)
+    strip = ("road_depth", "vertical")  # the vertical-structure term: tests/test_verticals.py
     assert {k: v for k, v in paper.loss.items() if k not in strip} == {k: v for k, v in default.loss.items() if k not in strip}
 
 

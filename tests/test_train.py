@@ -50,8 +50,9 @@ def test_resume_restores_step_epoch_and_optimizer(tiny_world, tmp_path):
 
 @pytest.mark.parametrize("warmup, ground_changes", [(100, False), (0, True)])
 def test_ground_warmup_holds_the_ground_cnn_while_pose_and_depth_train(tiny_world, tmp_path, warmup, ground_changes):
+    # without E_v, which trains the Ground-CNN in the warm-up too (tests/test_verticals.py)
     overrides = tiny_overrides(tiny_world) + [
-        "+trainer.max_steps=2", f"model.ground_warmup_steps={warmup}",
+        "+trainer.max_steps=2", f"model.ground_warmup_steps={warmup}", "loss.vertical=0",
         "+callbacks.weight_changes._target_=train_helpers.WeightChanges",
     ]
     train(compose_config("train", overrides, tmp_path))
@@ -82,6 +83,7 @@ def test_ddp_spawn_two_cpu_processes(tiny_world, tmp_path):
         "trainer.strategy=ddp_spawn",
         "+trainer.max_steps=2",  # DDP reports unused parameters at the second step
         "model.ground_warmup_steps=5",  # a held Ground-CNN must still take part in DDP's gradient reduction
+        "model.ground_net.learn_mounting=true",  # ... also while E_v trains its mounting alone (module._ground)
     ]
     cfg = compose_config("train", overrides, tmp_path)
     metrics = train(cfg)

@@ -17,3 +17,4 @@ flip_augment: true
 missing_mask: error   # error | skip_homography
 val_depth: true
 seed: ${seed}
+vertical_labels: ${roadsfm.positive:${oc.select:loss.vertical,0}}   # the labels of E_v, where loss.vertical > 0

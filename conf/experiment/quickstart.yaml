@@ -9,7 +9,8 @@
 #   - depth starts at 10 m instead of Monodepth2's scale-free 0.2 m;
 #   - the Pose-CNN's outputs are scaled by 0.1 (rotation) and 5 (translation, metres) instead of
 #     0.01: at 0.01 a translation of a metre a frame is ~100k Adam steps away;
-#   - the Ground-CNN is held at the calibrated prior for the first 300 steps, while the homography
+#   - the Ground-CNN is trained by E_v alone for the first 300 steps (the other losses see its plane
+#     detached), while the homography
 #     loss pulls the translation to metric scale, and its residual units favour the height
 #     (0.5 m a unit) over the angles (0.005 rad a unit), so that a scale mismatch between depth
 #     and translation is taken up by h_t (as the scale step intends) rather than by tilting the plane.
@@ -36,6 +37,7 @@ model:
   ground_net:
     angle_scale: 0.005
     height_scale: 0.5
+    learn_mounting: true   # the car's mounting as one (pitch, roll, height) parameter: E_v moves it up to lr rad a step
 trainer:
   precision: ${roadsfm.cpu_precision:}   # bf16-mixed with native bf16, else 32-true (roadsfm.hardware)
   max_epochs: 5

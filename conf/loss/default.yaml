@@ -2,7 +2,10 @@
 # road depth-plane term (losses/road_depth.py, this project's addition): the road pixels' depth must
 # agree with the depth the Ground-CNN's plane induces there. Without it the paper's terms leave depth,
 # translation and h_t free to scale together, and the quickstart's depth came out 1.7x too far with the
-# plane tilted 1.1 deg forward (BENCHMARKS.md, issue 9). `loss=paper` is the paper's energy (road_depth 0).
+# plane tilted 1.1 deg forward (BENCHMARKS.md, issue 9). E_v, the vertical-structure term, gives the
+# Ground-CNN's tilt a label from each frame's walls and poles, which the homography term could not while
+# the Pose-CNN's errors move the road more than the tilt does. `loss=paper` is the paper's energy
+# (road_depth 0, vertical 0).
 mu: 1.0
 lambda: 0.001
 xi: 0.1
@@ -15,3 +18,5 @@ road_depth_routing: both   # both: E_r trains the depth and the Ground-CNN; dept
 road_depth_ramp_steps: 0   # the weight rises linearly from 0 over this many optimizer steps
 road_depth_max_m: 30.0     # road pixels whose plane-induced depth is beyond this are left out (near the horizon)
 lateral: 0.0               # weight of E_l, the lateral motion prior (losses/motion.py): a car does not slide sideways
+vertical: 1.0              # weight of E_v (losses/vertical.py): the Ground-CNN's normal against the up direction of each
+                           # frame's vertical structures (geometry/verticals.py; labels from data.vertical_labels)

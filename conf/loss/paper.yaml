@@ -1,7 +1,8 @@
 # The paper's E = mu E_p + lambda E_s + xi E_h exactly (Sec. 3.3; weights from Sec. 4): the default group
-# without the road depth-plane term.
+# without the road depth-plane and vertical-structure terms.
 defaults:
   - default
   - _self_
 
 road_depth: 0.0
+vertical: 0.0

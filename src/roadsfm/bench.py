@@ -38,6 +38,9 @@ def make_batch(batch_size: int, height: int, width: int, frames: int = 3, seed: 
         "inv_K": invert_intrinsics(K),
         "road_mask": mask,
         "road_mask_valid": torch.ones(batch_size, dtype=torch.bool),
+        # E_v's labels (losses.vertical): a level camera's up direction
+        "vertical_normal": torch.tensor([0.0, -1.0, 0.0]).expand(batch_size, 3).clone(),
+        "vertical_valid": torch.ones(batch_size, dtype=torch.bool),
     }
 
 

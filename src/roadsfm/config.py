@@ -40,6 +40,12 @@ def launch_dir() -> str:
     return os.getcwd()
 
 
+def positive(value) -> bool:
+    """True where a config number is above 0 (`${roadsfm.positive:${loss.vertical}}`: a term's weight
+    decides whether the data it needs is produced)."""
+    return float(value) > 0
+
+
 def register_resolvers() -> None:
     """Register the project's OmegaConf resolvers once (safe to call repeatedly)."""
     if not OmegaConf.has_resolver("roadsfm.wandb_offline"):
@@ -48,6 +54,8 @@ def register_resolvers() -> None:
         OmegaConf.register_new_resolver("roadsfm.launch_dir", launch_dir)
     if not OmegaConf.has_resolver("roadsfm.cpu_precision"):
         OmegaConf.register_new_resolver("roadsfm.cpu_precision", cpu_precision)
+    if not OmegaConf.has_resolver("roadsfm.positive"):
+        OmegaConf.register_new_resolver("roadsfm.positive", positive)
 
 
 CONFIG_DIR = str(Path(__file__).resolve().parents[2] / "conf")

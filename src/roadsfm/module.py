@@ -1,7 +1,7 @@
 """The LightningModule: owns the Depth-, Pose- and Ground-CNN and the optimizer, delegates losses.
 
-E = mu E_p + lambda E_s + xi E_h (METHOD.md) + road_depth E_r (losses.road_depth, this project's
-addition; 0 under loss=paper). Networks may run under bf16 autocast;
+E = mu E_p + lambda E_s + xi E_h (METHOD.md) + road_depth E_r + vertical E_v (losses.road_depth,
+losses.vertical: this project's additions; 0 under loss=paper). Networks may run under bf16 autocast;
 geometry and losses always run in float32.
 """
 
@@ -17,7 +17,7 @@ import torch
 import torch.nn.functional as F
 from omegaconf import DictConfig, OmegaConf
 
-from roadsfm.geometry import plane_homography, warp_by_depth, warp_by_depths
+from roadsfm.geometry import ground_plane_from_residuals, plane_homography, warp_by_depth, warp_by_depths
 from roadsfm.hardware import check_channels_last, resolve_channels_last
 from roadsfm.losses import (
     apply_scale,
@@ -29,13 +29,14 @@ from roadsfm.losses import (
     reprojection_loss,
     road_depth_loss,
     smoothness_loss,
+    vertical_loss,
 )
 from roadsfm.metrics import TrainingValidationMetrics
 from roadsfm.visualize import log_images, validation_panels
 
 SCALE_MODES = ("height", "none")
 NONFINITE_POLICIES = ("raise", "skip")
-LOGGED_TERMS = ("photometric", "smoothness", "homography", "road_depth", "lateral")
+LOGGED_TERMS = ("photometric", "smoothness", "homography", "road_depth", "lateral", "vertical")
 
 
 @dataclass(frozen=True)
@@ -59,6 +60,9 @@ class LossSettings:
     road_depth_max_m: float = 40.0  # road pixels whose plane-induced depth is beyond this are left out
     # The lateral motion prior E_l (losses.motion), not in the paper: a car does not slide sideways.
     lateral: float = 0.0
+    # The vertical-structure term E_v (losses.vertical), not in the paper: the Ground-CNN's normal
+    # against the up direction of each frame's walls and poles (its label, data.vertical_labels).
+    vertical: float = 0.0
 
     def __post_init__(self) -> None:
         if self.scale_mode not in SCALE_MODES:
@@ -69,7 +73,7 @@ class LossSettings:
             raise ValueError(f"loss.road_depth_ramp_steps must be an integer >= 0, got {self.road_depth_ramp_steps!r}")
         if not (isinstance(self.road_depth_max_m, (int, float)) and self.road_depth_max_m > 0):
             raise ValueError(f"loss.road_depth_max_m must be > 0 metres, got {self.road_depth_max_m!r}")
-        for name in ("mu", "smoothness", "xi", "road_depth", "lateral"):
+        for name in ("mu", "smoothness", "xi", "road_depth", "lateral", "vertical"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 key = "lambda" if name == "smoothness" else name
@@ -115,10 +119,11 @@ class RoadSfMModule(L.LightningModule):
             sources, all scales at once), the largest elementwise cost of a step; a one-off compile
             of 30-80 s on 2 CPU cores (cached by inductor for later runs), and again for each new
             batch shape (e.g. validation). Only the fused path is compiled.
-        ground_warmup_steps: for this many optimizer steps the Ground-CNN runs without gradient, so
-            the plane stays at its initial output (the calibrated prior) while the homography loss
-            pulls the Pose-CNN's translation to metric scale; then it trains with the rest. 0: from
-            the first step (the paper).
+        ground_warmup_steps: for this many optimizer steps the Ground-CNN's per-frame residuals are
+            held (the plane stays at the calibrated prior, plus the learned mounting, which E_v alone
+            trains; the other losses see the plane detached) while the homography loss pulls the
+            Pose-CNN's translation to metric scale; then it trains with the rest. 0: from the first
+            step (the paper).
         fused_photometric: warp every source with every scale's depth in one sampling call and score
             them in one pass that filters the target's SSIM moments once (`geometry.warp_by_depths`,
             `losses.min_reprojection_losses`); False: the plain loop, scale by scale and source by
@@ -161,12 +166,14 @@ class RoadSfMModule(L.LightningModule):
         if not camera_height > 0:
             raise ValueError(f"camera_height must be > 0 metres, got {camera_height!r}")
         if ground_net is None and (
-            self.loss_settings.xi > 0 or self.loss_settings.road_depth > 0 or self.loss_settings.scale_mode != "none"
+            self.loss_settings.xi > 0 or self.loss_settings.road_depth > 0 or self.loss_settings.vertical > 0
+            or self.loss_settings.scale_mode != "none"
         ):
             raise ValueError(
-                "without a Ground-CNN (model.ground_net=null) the homography loss, the road depth-plane term and the "
-                "height scale step are undefined: set loss.xi=0, loss.road_depth=0 and loss.scale_mode=none (got "
-                f"xi={self.loss_settings.xi}, road_depth={self.loss_settings.road_depth}, "
+                "without a Ground-CNN (model.ground_net=null) the homography loss, the road depth-plane term, the "
+                "vertical-structure term and the height scale step are undefined: set loss.xi=0, loss.road_depth=0, "
+                f"loss.vertical=0 and loss.scale_mode=none (got xi={self.loss_settings.xi}, "
+                f"road_depth={self.loss_settings.road_depth}, vertical={self.loss_settings.vertical}, "
                 f"scale_mode={self.loss_settings.scale_mode!r})"
             )
         self.depth_net = depth_net
@@ -235,16 +242,17 @@ class RoadSfMModule(L.LightningModule):
         before = [fid < 0 for fid in self.frame_ids[1:]]
         out: dict = {"disp": disps, "s_T_t": self.pose_net.transforms(target, images[:, 1:], before).float()}
         if self.ground_net is not None:
-            out["normal"], out["height"] = self._plane(target, flipped)
+            out["normal"], out["height"], out["normal_vertical"] = self._plane(target, flipped)
         else:
-            out["normal"] = out["height"] = None
+            out["normal"] = out["height"] = out["normal_vertical"] = None
         size = target.shape[-2:]
         out["raw_depth"] = [self._full_res_depth(d, size) for d in disps]
         out["depth"] = [self._scaled(d, out["height"]) for d in out["raw_depth"]]
         return out
 
-    def _plane(self, target: torch.Tensor, flipped: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
-        """The Ground-CNN's (normal (B, 3), height (B,)) in each sample's own camera, flipped or not."""
+    def _plane(self, target: torch.Tensor, flipped: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The Ground-CNN's (normal (B, 3), height (B,), normal for E_v (B, 3)) in each sample's own camera,
+        flipped or not. In the warm-up the first two are detached and only the third carries gradient."""
         mirrored = flipped is not None and self.ground_unflipped and bool(flipped.any())
         if mirrored:
             flip = flipped.view(-1, 1, 1, 1).to(target.device)
@@ -255,12 +263,26 @@ class RoadSfMModule(L.LightningModule):
             sign = torch.ones_like(normal)
             sign[:, 0] = torch.where(flipped.to(normal.device), -1.0, 1.0)
             normal = normal * sign
-        return normal, height
+        if self.holding_ground and self.loss_settings.vertical > 0:
+            return normal.detach(), height.detach(), normal
+        return normal, height, normal
 
     def _ground(self, target: torch.Tensor) -> dict[str, torch.Tensor]:
         if not self.holding_ground:
             return self.ground_net(target)
-        if self._trainer is None or self.trainer.world_size == 1:
+        single = self._trainer is None or self.trainer.world_size == 1
+        mounting = getattr(self.ground_net, "mounting", None)
+        if self.loss_settings.vertical > 0 and mounting is not None:
+            # E_v trains the mounting in the warm-up: one offset for every frame keeps the plane that the
+            # other losses see steady while the translation takes its metric scale
+            if single:
+                return self.ground_net(target, per_frame_gradient=False)
+            out = self.ground_net(target)  # DDP: every parameter in the backward, the per-frame part at zero gradient
+            held = (out["residuals"] - mounting).detach() + 0.0 * out["residuals"] + mounting
+            with torch.autocast(device_type=held.device.type, enabled=False):  # float32 geometry, as in GroundNet
+                normal, height = ground_plane_from_residuals(held, self.ground_net.normal_prior, self.ground_net.height_prior)
+            return {"normal": normal, "height": height, "residuals": held}
+        if single:
             with torch.no_grad():  # no backward through the held network: a cheaper step
                 return self.ground_net(target)
         # Under DDP every parameter must take part in the backward: a zero gradient holds it (plain Adam).
@@ -321,6 +343,13 @@ class RoadSfMModule(L.LightningModule):
             if s.lateral > 0:
                 terms["lateral"] = lateral_motion_loss(out["s_T_t"])
                 terms["total"] = terms["total"] + s.lateral * terms["lateral"]
+            if self.ground_net is not None and s.vertical > 0:
+                if "vertical_normal" not in batch:
+                    raise ValueError("loss.vertical > 0 needs the frames' vertical labels: set data.vertical_labels=true "
+                                     "(the data configs set it from loss.vertical) or loss.vertical=0")
+                terms["vertical"] = vertical_loss(out["normal_vertical"], batch["vertical_normal"].float(),
+                                                  batch["vertical_valid"].bool())
+                terms["total"] = terms["total"] + s.vertical * terms["vertical"]
         return terms
 
     @property

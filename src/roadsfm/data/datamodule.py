@@ -50,7 +50,7 @@ class _FramesDataModule(L.LightningDataModule):
                  mask_folder: str = "road_{cam}", mask_root: str | None = None, crop: Sequence[int] | None = None,
                  val_depth: bool = True, seed: int = 0, persistent_workers: bool = False,
                  pin_memory: bool = False, eval_batch_size: int | None = None,
-                 test_frame_ids: Sequence[int] | None = None) -> None:
+                 test_frame_ids: Sequence[int] | None = None, vertical_labels: bool = False) -> None:
         super().__init__()
         check_working_size(int(height), int(width))  # fail at construction, before any data is touched
         self.height, self.width = int(height), int(width)
@@ -68,6 +68,7 @@ class _FramesDataModule(L.LightningDataModule):
         self.seed = int(seed)
         self.persistent_workers = bool(persistent_workers) and self.num_workers > 0
         self.pin_memory = bool(pin_memory)
+        self.vertical_labels = bool(vertical_labels)
         self.datasets: dict[str, FrameTupleDataset] = {}
 
     def _dataset_kwargs(self, stage: str) -> dict:
@@ -75,7 +76,8 @@ class _FramesDataModule(L.LightningDataModule):
         return dict(frame_ids=self.test_frame_ids if stage == "test" else self.frame_ids, train=train, color_augment=self.color_augment,
                     flip_augment=self.flip_augment, jitter_p=self.jitter_p,
                     load_depth=(not train) and self.val_depth, mask_rule=self.mask_rule,
-                    missing_mask=self.missing_mask, use_masks=self.use_masks, crop=self.crop, seed=self.seed)
+                    missing_mask=self.missing_mask, use_masks=self.use_masks, crop=self.crop, seed=self.seed,
+                    vertical_labels=self.vertical_labels and stage != "test")
 
     def _make_dataset(self, stage: str) -> FrameTupleDataset:
         raise NotImplementedError
@@ -131,6 +133,8 @@ _COMMON_DOC = """
         crop: (left, top, right, bottom) native-pixel box cut before resizing, or None.
         val_depth: load GT depth for val/test (never for training).
         seed: order and augmentation are functions of (seed, epoch, index).
+        vertical_labels: train and val samples carry the up direction of their vertical structures
+            (`vertical_normal`, `vertical_valid`), the label of E_v; the configs set it from loss.vertical.
 """
 
 

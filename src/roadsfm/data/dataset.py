@@ -13,6 +13,7 @@ import os
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -20,6 +21,7 @@ from torch.utils.data import Dataset, Sampler
 
 from ..geometry.camera import crop_intrinsics, flip_intrinsics, resize_intrinsics
 from ..geometry.pose import relative_transform
+from ..geometry.verticals import vertical_normal
 from .augment import JITTER_PROBABILITY, apply_color_jitter, draw_color_jitter
 from .io import DatasetError, MissingFileError, read_depth_png, read_image, read_mask, read_velodyne, require_file
 from .kitti.depth import project_velodyne, scaled_projection
@@ -77,6 +79,9 @@ class FrameTupleDataset(Dataset):
         use_masks: False: no masks read at all (road_mask_valid False everywhere).
         crop: (left, top, right, bottom) box in native pixels cut before resizing, or None.
         seed: seeds the per-sample random stream (seed, epoch, index).
+        vertical_labels: add `vertical_normal` (3,) and `vertical_valid`: the up direction the target
+            frame's vertical structures give (geometry.verticals, at native resolution, outside the road
+            mask), the label of the Ground-CNN's E_v (losses.vertical); about 20 ms a 640x192 frame.
         depth_offset: pixel offset for raw velodyne projection at working size (0: the project's pixel
             convention; the Eigen export's 1 is for native-size evaluation GT, see kitti.depth).
     """
@@ -86,7 +91,7 @@ class FrameTupleDataset(Dataset):
                  color_augment: bool = True, flip_augment: bool = True, jitter_p: float = JITTER_PROBABILITY,
                  load_depth: bool | None = None, mask_rule: MaskRule | None = None, missing_mask: str = "error",
                  use_masks: bool = True, crop: Sequence[int] | None = None, seed: int = 0,
-                 depth_offset: int = 0) -> None:
+                 depth_offset: int = 0, vertical_labels: bool = False) -> None:
         check_working_size(height, width)
         frame_ids = tuple(int(f) for f in frame_ids)
         if not frame_ids or frame_ids[0] != 0 or len(set(frame_ids)) != len(frame_ids):
@@ -114,6 +119,8 @@ class FrameTupleDataset(Dataset):
         self.crop = crop
         self.seed = int(seed)
         self.depth_offset = int(depth_offset)
+        self.vertical_labels = bool(vertical_labels)
+        self._vertical_cache: dict[int, tuple[np.ndarray, bool]] = {}
         self.epoch = 0
         self._check_inputs()
 
@@ -213,6 +220,19 @@ class FrameTupleDataset(Dataset):
             raise DatasetError(f"depth PNG {path} is {depth.shape[1]}x{depth.shape[0]}, image is {native[1]}x{native[0]}")
         return resize_nearest(depth[top:bottom, left:right], self.size)
 
+    def _vertical_label(self, index: int, image: np.ndarray, box: tuple[int, int, int, int],
+                        road: np.ndarray | None) -> tuple[np.ndarray, bool]:
+        """E_v's label of sample `index` in its unflipped camera: (up direction (3,), valid), from the cropped
+        native image (h, w, 3) uint8. At native resolution, since at half of 640x192 the estimate's error
+        doubles (BENCHMARKS.md, issue 9); kept per worker, as it does not change between epochs."""
+        if index not in self._vertical_cache:
+            e = self.entries[index]
+            K = crop_intrinsics(self.layout.intrinsics(e.folder, e.side), box[0], box[1])
+            up = vertical_normal(cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY), K, road)
+            self._vertical_cache[index] = (up.normal, up.valid)
+        normal, valid = self._vertical_cache[index]
+        return normal.copy(), valid
+
     def __getitem__(self, key: int | tuple[int, int]) -> dict[str, torch.Tensor]:
         index, epoch = (key if isinstance(key, tuple) else (key, self.epoch))
         index = int(index)
@@ -246,14 +266,18 @@ class FrameTupleDataset(Dataset):
 
         mask = torch.zeros(1, *self.size)
         mask_valid = False
+        native_mask = None
         if self.use_masks and self.has_mask[index]:
             mpath = self._mask_path(e)
             m = read_mask(mpath)
             if m.shape != native:
                 raise DatasetError(f"road mask {mpath} is {m.shape[1]}x{m.shape[0]}, but its image {paths[0]} is "
                                    f"{native[1]}x{native[0]}")
+            native_mask = m[top:bottom, left:right] > 0
             mask = resize_nearest(m[top:bottom, left:right], self.size)
             mask_valid = True
+        if self.vertical_labels:
+            vertical, vertical_valid = self._vertical_label(index, stack[0], box, native_mask)
 
         depth = torch.zeros(1, *self.size)
         if self.load_depth and self.has_depth[index]:
@@ -272,9 +296,11 @@ class FrameTupleDataset(Dataset):
             K = flip_intrinsics(K, self.size[1])
             pose = _MIRROR @ pose @ _MIRROR
             plane[0] = -plane[0]
+            if self.vertical_labels:
+                vertical[0] = -vertical[0]
 
         K = torch.as_tensor(K, dtype=torch.float64)
-        return {
+        sample = {
             "image": images,
             "image_aug": apply_color_jitter(images, jitter),
             "K": K.float(),
@@ -290,6 +316,10 @@ class FrameTupleDataset(Dataset):
             "index": torch.tensor(index, dtype=torch.int64),
             "flipped": torch.tensor(bool(flip)),
         }
+        if self.vertical_labels:
+            sample["vertical_normal"] = torch.from_numpy(vertical).float()
+            sample["vertical_valid"] = torch.tensor(bool(vertical_valid))
+        return sample
 
 
 class KittiRawDataset(FrameTupleDataset):

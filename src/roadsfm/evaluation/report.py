@@ -108,7 +108,8 @@ def _ground_table(g: dict) -> list[str]:
              *_table(["method", "mean °", "median °", "frames", "mean ° without the constant offset"],
                      [[name, _fmt(r.get("mean_deg"), 2), _fmt(r.get("median_deg"), 2), _fmt(r.get("frames")),
                        _fmt(r.get("offset_removed_mean_deg"), 2)]
-                      for name, r in (("ours", g), ("calibrated prior (training starts here)", g.get("prior"))) if r])]
+                      for name, r in (("ours", g), ("calibrated prior (training starts here)", g.get("prior")),
+                                      ("vertical vanishing point (geometry, E_v's label)", g.get("verticals"))) if r])]
     tilts = [(name, g[name]) for name in ("pitch", "roll") if g.get(name)]
     if tilts:
         lines += ["", *_table(["tilt", "bias °", "rmse °", "error sd °", "spread ° (ours / GT)", "correlation"],

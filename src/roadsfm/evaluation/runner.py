@@ -12,6 +12,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import cv2
 import hydra
 import numpy as np
 import torch
@@ -25,6 +26,7 @@ from roadsfm.data.kitti.odometry import KittiOdometryLayout
 from roadsfm.data.kitti.raw import KittiRawLayout
 from roadsfm.data.splits import SplitEntry
 from roadsfm.geometry import plane_homography
+from roadsfm.geometry.verticals import vertical_normal
 from roadsfm.inference import Predictor, load_model, log_contradictions
 from roadsfm.progress import counter, track
 
@@ -476,9 +478,23 @@ def _gt_homography(gt_poses, gt_planes, t: int, s: int, K: np.ndarray) -> np.nda
     )[0].numpy()
 
 
+def _vertical_normals(seq, frames, prior, data, K_native) -> tuple[np.ndarray, int]:
+    """The geometric baseline's normals (N, 3): each frame's vanishing point of its vertical structures
+    (geometry.verticals) at native resolution, outside the road mask; frames without one get the prior.
+    Returns the normals and how many frames had an estimate."""
+    normals, found = np.tile(np.asarray(prior, dtype=np.float64), (len(frames), 1)), 0
+    K = np.asarray(K_native, dtype=np.float64)
+    for i, f in enumerate(frames):
+        est = vertical_normal(cv2.cvtColor(data.image(seq, f), cv2.COLOR_RGB2GRAY), K, data.road_mask(seq, f))
+        if est.valid:
+            normals[i], found = est.normal, found + 1
+    return normals, found
+
+
 def _evaluate_ground(seq, pred, prior, data, gt_planes, K_native, metrics, figures, out_dir):
-    """Ground-normal errors of ours, and of the calibrated prior N_bar (3,) that training starts from, pooled
-    over the test sequences into metrics["ground"] (the prior's under metrics["ground"]["prior"])."""
+    """Ground-normal errors of ours, of the calibrated prior N_bar (3,) that training starts from, and of the
+    vertical vanishing point (geometry), pooled over the test sequences into metrics["ground"] (the prior's
+    under metrics["ground"]["prior"], the vanishing point's under ["verticals"])."""
     frames = pred.frames
     if gt_planes is not None:
         gt = gt_planes[frames, :3]
@@ -494,14 +510,20 @@ def _evaluate_ground(seq, pred, prior, data, gt_planes, K_native, metrics, figur
         source = "RANSAC plane fit to GT-depth road points (inlier ratio >= 0.6)"
     result = ground_normal_errors(pred.normals, gt)
     result["gt"] = source
-    store = metrics.setdefault("_ground", {"pred": [], "gt": []})
+    store = metrics.setdefault("_ground", {"pred": [], "gt": [], "verticals": [], "found": 0})
     store["pred"].append(pred.normals)
     store["gt"].append(gt)
+    verticals, found = _vertical_normals(seq, frames, prior, data, K_native)
+    store["verticals"].append(verticals)
+    store["found"] += found
     gt_all = np.concatenate(store["gt"])
     pooled = ground_normal_errors(np.concatenate(store["pred"]), gt_all)
     pooled["gt"] = source
+    summary = ("mean_deg", "median_deg", "frames", "offset_removed_mean_deg")
     at_prior = ground_normal_errors(np.tile(prior, (len(gt_all), 1)), gt_all)
-    pooled["prior"] = {k: at_prior[k] for k in ("mean_deg", "median_deg", "frames", "offset_removed_mean_deg")}
+    pooled["prior"] = {k: at_prior[k] for k in summary}
+    at_verticals = ground_normal_errors(np.concatenate(store["verticals"]), gt_all)
+    pooled["verticals"] = {k: at_verticals[k] for k in summary} | {"found": store["found"]}
     metrics["ground"] = pooled
     if gt_planes is not None:
         i = len(frames) // 2

@@ -1,5 +1,5 @@
 """The training losses as pure functions: photometric, smoothness, road homography, road depth-plane
-consistency, the lateral motion prior, scale step (METHOD.md)."""
+consistency, the lateral motion prior, the vertical-structure term, scale step (METHOD.md)."""
 
 from .homography import HomographyLossOutput, homography_loss
 from .photometric import (
@@ -16,6 +16,7 @@ from .motion import lateral_motion_loss, lateral_residual
 from .road_depth import ROUTINGS, RoadDepthLossOutput, road_depth_loss
 from .scale import SCALE_MODES, apply_scale, depth_scale
 from .smoothness import smoothness_loss
+from .vertical import vertical_loss
 
 __all__ = [
     "IDENTITY_TIE_BREAK",
@@ -37,4 +38,5 @@ __all__ = [
     "road_depth_loss",
     "smoothness_loss",
     "ssim_map",
+    "vertical_loss",
 ]

@@ -37,9 +37,10 @@ class GroundNet(nn.Module):
             where a constant through the head's last layer moves at most lr * angle_scale a step.
             It starts at zero, so the prior stays exact at initialisation.
 
-    forward(image (B, 3, H, W) in [0, 1]) -> dict of float32 tensors:
+    forward(image (B, 3, H, W) in [0, 1], per_frame_gradient=True) -> dict of float32 tensors:
         normal (B, 3) unit, in the camera frame; height (B,) metres;
         residuals (B, 3) (dr rad, ds rad, dh m), the mounting included.
+        per_frame_gradient=False runs the encoder and head without gradient: only the mounting trains.
     """
 
     def __init__(
@@ -74,14 +75,15 @@ class GroundNet(nn.Module):
         # (dr, ds, dh) of the car's mounting; None keeps the paper's per-frame residuals alone
         self.mounting = nn.Parameter(torch.zeros(3)) if learn_mounting else None
 
-    def forward(self, image: torch.Tensor) -> dict[str, torch.Tensor]:
+    def forward(self, image: torch.Tensor, per_frame_gradient: bool = True) -> dict[str, torch.Tensor]:
         if image.dim() != 4 or image.shape[1] != 3:
             raise ValueError(f"image must have shape (B, 3, H, W), got {tuple(image.shape)}")
-        if self.input_downsample > 1:
-            image = F.avg_pool2d(image, self.input_downsample)
-        pooled = self.encoder(image)[-1].mean(dim=(2, 3))
-        # float32 residuals: in bf16 the height 1.65 m would be resolved only to about 8 mm.
-        residuals = self.head(pooled).float() * self.residual_scale
+        with torch.set_grad_enabled(per_frame_gradient and torch.is_grad_enabled()):
+            if self.input_downsample > 1:
+                image = F.avg_pool2d(image, self.input_downsample)
+            pooled = self.encoder(image)[-1].mean(dim=(2, 3))
+            # float32 residuals: in bf16 the height 1.65 m would be resolved only to about 8 mm.
+            residuals = self.head(pooled).float() * self.residual_scale
         if self.mounting is not None:
             residuals = residuals + self.mounting
         # Outside autocast: its bf16 matmul would round the rotated normal to about 3 significant digits.
