@@ -9,8 +9,8 @@
 #   - depth starts at 10 m instead of Monodepth2's scale-free 0.2 m;
 #   - the Pose-CNN's outputs are scaled by 0.1 (rotation) and 5 (translation, metres) instead of
 #     0.01: at 0.01 a translation of a metre a frame is ~100k Adam steps away;
-#   - the Ground-CNN is trained by E_v alone for the first 300 steps (the other losses see its plane
-#     detached), while the homography
+#   - the Ground-CNN's per-frame residuals are held for the first 300 steps, while E_v alone trains its
+#     learned mounting (the other losses see the plane detached) and the homography
 #     loss pulls the translation to metric scale, and its residual units favour the height
 #     (0.5 m a unit) over the angles (0.005 rad a unit), so that a scale mismatch between depth
 #     and translation is taken up by h_t (as the scale step intends) rather than by tilting the plane.

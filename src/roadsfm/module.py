@@ -17,7 +17,7 @@ import torch
 import torch.nn.functional as F
 from omegaconf import DictConfig, OmegaConf
 
-from roadsfm.geometry import ground_plane_from_residuals, plane_homography, warp_by_depth, warp_by_depths
+from roadsfm.geometry import plane_homography, warp_by_depth, warp_by_depths
 from roadsfm.hardware import check_channels_last, resolve_channels_last
 from roadsfm.losses import (
     apply_scale,
@@ -252,7 +252,7 @@ class RoadSfMModule(L.LightningModule):
 
     def _plane(self, target: torch.Tensor, flipped: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The Ground-CNN's (normal (B, 3), height (B,), normal for E_v (B, 3)) in each sample's own camera,
-        flipped or not. In the warm-up the first two are detached and only the third carries gradient."""
+        flipped or not. In the warm-up with E_v the first two are detached and only the third carries gradient."""
         mirrored = flipped is not None and self.ground_unflipped and bool(flipped.any())
         if mirrored:
             flip = flipped.view(-1, 1, 1, 1).to(target.device)
@@ -278,10 +278,7 @@ class RoadSfMModule(L.LightningModule):
             if single:
                 return self.ground_net(target, per_frame_gradient=False)
             out = self.ground_net(target)  # DDP: every parameter in the backward, the per-frame part at zero gradient
-            held = (out["residuals"] - mounting).detach() + 0.0 * out["residuals"] + mounting
-            with torch.autocast(device_type=held.device.type, enabled=False):  # float32 geometry, as in GroundNet
-                normal, height = ground_plane_from_residuals(held, self.ground_net.normal_prior, self.ground_net.height_prior)
-            return {"normal": normal, "height": height, "residuals": held}
+            return self.ground_net.plane((out["residuals"] - mounting).detach() + 0.0 * out["residuals"] + mounting)
         if single:
             with torch.no_grad():  # no backward through the held network: a cheaper step
                 return self.ground_net(target)

@@ -273,8 +273,9 @@ class FrameTupleDataset(Dataset):
             if m.shape != native:
                 raise DatasetError(f"road mask {mpath} is {m.shape[1]}x{m.shape[0]}, but its image {paths[0]} is "
                                    f"{native[1]}x{native[0]}")
-            native_mask = m[top:bottom, left:right] > 0
-            mask = resize_nearest(m[top:bottom, left:right], self.size)
+            m = m[top:bottom, left:right]
+            native_mask = m > 0
+            mask = resize_nearest(m, self.size)
             mask_valid = True
         if self.vertical_labels:
             vertical, vertical_valid = self._vertical_label(index, stack[0], box, native_mask)

@@ -86,6 +86,11 @@ class GroundNet(nn.Module):
             residuals = self.head(pooled).float() * self.residual_scale
         if self.mounting is not None:
             residuals = residuals + self.mounting
+        return self.plane(residuals)
+
+    def plane(self, residuals: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The forward's outputs for residuals (B, 3) (dr rad, ds rad, dh m, the mounting included): the
+        prior turned and shifted by them."""
         # Outside autocast: its bf16 matmul would round the rotated normal to about 3 significant digits.
         with torch.autocast(device_type=residuals.device.type, enabled=False):
             normal, height = ground_plane_from_residuals(residuals, self.normal_prior, self.height_prior)
