@@ -60,6 +60,18 @@ def test_the_eta_is_cut_to_what_max_time_leaves():
     assert bar.line(fake_trainer(10, callbacks=[timer]), 10, 1.0, now=100.0).endswith("ETA 0:00:42")
 
 
+def test_the_eta_is_cut_to_what_the_commands_time_budget_leaves():
+    from roadsfm.budget import TimeBudget
+
+    clock = iter([0.0] + [100.0] * 4)  # built at 0 s, read at 100 s
+    budget = TimeBudget(total=300, margin_s=20.0, since="job", clock=lambda: next(clock))
+    budget._val_s = 30.0
+    bar = PlainProgressBar(every_n_steps=1)
+    bar._start_time, bar._start_step = 0.0, 0
+    trainer = fake_trainer(10, callbacks=[budget], enable_validation=True)
+    assert bar.line(trainer, 10, 1.0, now=100.0).endswith("ETA 0:02:30")  # 300 - 100 - 30 - 20 s
+
+
 def test_evaluation_loops_log_every_n_items_with_rate_and_eta(monkeypatch, caplog):
     clock = iter([0.0, 5.0, 10.0])
     monkeypatch.setattr(progress.time, "monotonic", lambda: next(clock))

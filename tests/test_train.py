@@ -141,12 +141,33 @@ def test_quickstart_experiment_builds_the_metric_start(tmp_path):
     assert 5.0 < float(depth.median()) < 20.0
 
 
+def test_the_quickstart_ends_within_a_20_minute_budget_for_the_whole_command(tmp_path):
+    cfg = compose_config("train", ["experiment=quickstart"], tmp_path)
+    assert cfg.trainer.max_time is None  # Lightning's Timer would count the training loop alone
+    budget = hydra.utils.instantiate(cfg.callbacks.time_budget)
+    assert budget.total_s == 20 * 60 and budget.margin_s == 20.0
+
+
+def test_a_spent_time_budget_stops_a_real_run_after_one_step_with_a_checkpoint(tiny_world, tmp_path, caplog):
+    import logging
+
+    budget = ["+callbacks.time_budget._target_=roadsfm.budget.TimeBudget", "+callbacks.time_budget.total=1",
+              "+callbacks.time_budget.margin_s=0.5", "+callbacks.time_budget.since=job", "trainer.max_epochs=3"]
+    cfg = compose_config("train", tiny_overrides(tiny_world) + budget, tmp_path)
+    with caplog.at_level(logging.INFO, logger="roadsfm"):
+        metrics = train(cfg)
+    assert torch.load(tmp_path / "checkpoints" / "last.ckpt", weights_only=False)["global_step"] == 1
+    assert "val/loss" in metrics  # the final validation ran
+    assert any(r.getMessage().startswith("time budget: stopping after step 1") for r in caplog.records)
+
+
 def test_long_experiment_is_the_quickstart_for_longer_with_step_checkpoints(tmp_path):
     quick = compose_config("train", ["experiment=quickstart"], tmp_path / "q")
     long = compose_config("train", ["experiment=long"], tmp_path / "l")
     for group in ("data", "model", "loss", "optim"):
         assert long[group] == quick[group], group
-    assert long.trainer.max_time == "00:02:30:00" and long.trainer.precision == quick.trainer.precision
+    assert long.trainer.max_time is None and long.trainer.precision == quick.trainer.precision
+    assert hydra.utils.instantiate(long.callbacks.time_budget).total_s == 2.5 * 3600
     every = hydra.utils.instantiate(long.callbacks.step_checkpoint)
     assert every._every_n_train_steps == 1000 and every.save_top_k == -1
     assert long.callbacks.step_checkpoint.dirpath == str(tmp_path / "l" / "checkpoints")

@@ -1,7 +1,8 @@
 # @package _global_
 # The CPU quickstart (README's main command): the default synthetic world (generated on first use),
-# trained at 320x96 for at most 16 minutes on 2 cores (the networks in bf16 where the CPU has native bf16,
-# AMX or AVX512_BF16: 630-740 steps; float32 elsewhere, where bf16 was 2-9x slower: BENCHMARKS.md, issue 10),
+# trained at 320x96 on 2 cores within a 20-minute budget for the whole command, world generation and the
+# final validation included (callbacks.time_budget; the networks in bf16 where the CPU has native bf16,
+# AMX or AVX512_BF16; float32 elsewhere, where bf16 was 2-9x slower: BENCHMARKS.md, issue 10),
 # from scratch (no ImageNet weights on an offline machine). The losses are the default loss group's
 # (the paper's plus the road depth-plane term E_r; loss=paper for the paper's alone), the optimizer
 # the paper's; what else differs is how the networks start, so that a metric model gets somewhere in
@@ -41,7 +42,12 @@ model:
 trainer:
   precision: ${roadsfm.cpu_precision:}   # bf16-mixed with native bf16, else 32-true (roadsfm.hardware)
   max_epochs: 5
-  max_time: "00:00:16:00"   # a guard: stops cleanly (with a checkpoint) if the machine is slower
+  max_time: null            # the budget below counts the whole command; max_time would count training alone
   limit_val_batches: 20
   log_every_n_steps: 10
+callbacks:
+  time_budget:              # stops training so that the command ends within `total` (roadsfm.budget)
+    _target_: roadsfm.budget.TimeBudget
+    total: "00:00:20:00"
+    margin_s: 20.0          # kept for the end-of-training checkpoint and teardown
 task_name: train_quickstart

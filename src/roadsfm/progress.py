@@ -56,7 +56,7 @@ class PlainProgressBar(ProgressBar):
 
     images/s counts every process's images over the steps since the previous line; the time left is the
     mean time per step since training started (validation included) times the steps left, or what is left
-    of trainer.max_time where that ends training sooner.
+    of trainer.max_time or of the command's time budget (roadsfm.budget) where that ends training sooner.
     """
 
     def __init__(self, every_n_steps: int = 50) -> None:
@@ -90,9 +90,8 @@ class PlainProgressBar(ProgressBar):
         total = trainer.estimated_stepping_batches
         seconds_per_step = (now - self._start_time) / max(step - self._start_step, 1)
         left = seconds_per_step * (total - step) if math.isfinite(total) else None
-        timer = next((c for c in trainer.callbacks if isinstance(c, Timer)), None)
-        if timer is not None and timer.time_remaining() is not None:
-            left = timer.time_remaining() if left is None else min(left, timer.time_remaining())
+        for remaining in _time_limits(trainer):
+            left = remaining if left is None else min(left, remaining)
         loss = trainer.callback_metrics.get("train/loss")
         epochs = f"/{trainer.max_epochs}" if trainer.max_epochs and trainer.max_epochs > 0 else ""
         steps = f"/{int(total)}" if math.isfinite(total) else ""
@@ -106,6 +105,19 @@ class PlainProgressBar(ProgressBar):
         loss = trainer.callback_metrics.get("val/loss")
         log.info("epoch %d step %d validation: val/loss %s", trainer.current_epoch, trainer.global_step,
                  f"{float(loss):.4f}" if loss is not None else "?")
+
+
+def _time_limits(trainer) -> list[float]:
+    """Training seconds left under trainer.max_time (Timer) and under the command's TimeBudget, where set."""
+    from roadsfm.budget import TimeBudget
+
+    out = []
+    for c in trainer.callbacks:
+        if isinstance(c, Timer) and c.time_remaining() is not None:
+            out.append(c.time_remaining())
+        elif isinstance(c, TimeBudget):
+            out.append(c.time_remaining(trainer))
+    return out
 
 
 class PlainCounter:

@@ -12,6 +12,7 @@ from lightning.pytorch import Callback
 from lightning.pytorch.utilities.exceptions import SIGTERMException
 from omegaconf import DictConfig, OmegaConf
 
+from roadsfm.budget import TimeBudget
 from roadsfm.checkpoint import LastCheckpoint, check_compatible, load_checkpoint
 
 log = logging.getLogger(__name__)
@@ -104,9 +105,12 @@ def train(cfg: DictConfig) -> dict[str, float]:
                     last.path if last is not None else "<a checkpoint>")
     finally:
         finish_wandb(loggers)
-    # the figure a time-limited run (the quickstart's 16 minutes) is judged by
+    # the figure a time-limited run (the quickstart's 20 minutes) is judged by
     log.info("reached optimizer step %d (epoch %d) in %.0f s", trainer.global_step, trainer.current_epoch,
              time.perf_counter() - start)
+    budget = next((cb for cb in trainer.callbacks if isinstance(cb, TimeBudget)), None)
+    if budget is not None:
+        log.info("time budget: %.0f s of %.0f s used (callbacks.time_budget)", budget.elapsed(), budget.total_s)
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}
     checkpoint_cb = trainer.checkpoint_callback
     if checkpoint_cb is not None and trainer.is_global_zero:

@@ -1,0 +1,187 @@
+"""A wall-clock budget for a whole training command (the quickstart's 20 minutes): world generation, the
+sanity check, training, the final validation and its checkpoints all fit inside it. Lightning's Timer
+(`trainer.max_time`) counts the training loop alone, so a slow world or a slow validation overran it."""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import statistics
+import time
+from collections import deque
+from collections.abc import Callable
+from datetime import timedelta
+
+from lightning.pytorch import Callback
+
+log = logging.getLogger(__name__)
+
+# A validation batch is a forward pass without a backward: 0.26 of a training step on the quickstart (1.3 s
+# against 5.0 s, float32 on a 2-core Xeon), rounded up. Used only before any validation has been timed.
+VALIDATION_BATCH_PER_STEP = 0.5
+STEP_WINDOW = 20  # the step time is the median of this many recent steps
+
+_process_clock_taken = False  # the first budget of a process counts from the process start (see TimeBudget)
+
+
+def parse_duration(value, name: str = "total") -> float:
+    """Seconds in `value`: 'DD:HH:MM:SS' (Lightning's max_time format), a number of seconds or a timedelta.
+
+    >>> parse_duration("00:00:20:00")
+    1200.0
+    """
+    if isinstance(value, timedelta):
+        seconds = value.total_seconds()
+    elif isinstance(value, (int, float)) and not isinstance(value, bool):
+        seconds = float(value)
+    elif isinstance(value, str):
+        parts = value.split(":")
+        try:
+            if len(parts) != 4:
+                raise ValueError
+            days, hours, minutes, secs = (float(p) for p in parts)
+        except ValueError:
+            raise ValueError(f"{name} must be 'DD:HH:MM:SS' (e.g. '00:00:20:00') or seconds, got {value!r}") from None
+        seconds = ((days * 24 + hours) * 60 + minutes) * 60 + secs
+    else:
+        raise ValueError(f"{name} must be 'DD:HH:MM:SS' or a number of seconds, got {value!r}")
+    if not (math.isfinite(seconds) and seconds > 0):
+        raise ValueError(f"{name} must be a positive duration, got {value!r}")
+    return seconds
+
+
+def seconds_since_process_start() -> float | None:
+    """How long this process has run (Linux: /proc/self/stat against /proc/uptime); None where unknown."""
+    try:
+        with open("/proc/self/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()  # after the command name; fields[0] is field 3 (state)
+        with open("/proc/uptime") as f:
+            uptime = float(f.read().split()[0])
+        return max(uptime - int(fields[19]) / os.sysconf("SC_CLK_TCK"), 0.0)  # field 22: start time in ticks
+    except (OSError, ValueError, IndexError, AttributeError):
+        return None
+
+
+class TimeBudget(Callback):
+    """Stops training early enough that the command ends within `total`, final validation and checkpoints included.
+
+    After each optimizer step, and after each validation, training goes on only if what is left of the budget
+    covers one more step, one more validation (with the checkpoint writes that follow it) and `margin_s` for the
+    end-of-training checkpoint and teardown. The step time is the median of the last 20 steps; the validation's
+    is the last one measured (from its start to the next training step), or, before the first, the sanity
+    check's per-batch time times the validation batches.
+
+    total: 'DD:HH:MM:SS' or seconds. since: "command" counts from the start of the process for the first budget
+    a process builds (a single run: imports and world generation included) and from construction for any
+    later one (each job after the first of a Hydra multirun); "job" always counts from construction.
+    A run resumed from a checkpoint gets a new budget: this is the command's time, not the training's.
+    """
+
+    def __init__(self, total="00:00:20:00", margin_s: float = 20.0, since: str = "command",
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        global _process_clock_taken
+        self.total_s = parse_duration(total, "callbacks.time_budget.total")
+        if not (isinstance(margin_s, (int, float)) and math.isfinite(margin_s) and 0 <= margin_s < self.total_s):
+            raise ValueError(f"callbacks.time_budget.margin_s must be >= 0 and below the total ({self.total_s:.0f} s), "
+                             f"got {margin_s!r}")
+        if since not in ("command", "job"):
+            raise ValueError(f"callbacks.time_budget.since must be 'command' or 'job', got {since!r}")
+        self.margin_s = float(margin_s)
+        self._clock = clock
+        self._start = clock()
+        if since == "command" and not _process_clock_taken:
+            self._start -= seconds_since_process_start() or 0.0
+            _process_clock_taken = True
+        self._steps: deque[float] = deque(maxlen=STEP_WINDOW)
+        self._last_step_end: float | None = None
+        self._val_start: float | None = None
+        self._val_s: float | None = None
+        self._sanity_per_batch: float | None = None
+        self._batches = 0
+        self.stop_reason: str | None = None
+
+    # --- the figures ---------------------------------------------------------------------------------
+    def elapsed(self) -> float:
+        return self._clock() - self._start
+
+    def step_seconds(self) -> float | None:
+        return statistics.median(self._steps) if self._steps else None
+
+    def validation_seconds(self, trainer) -> float:
+        """The expected cost of one more validation, with its checkpoint writes."""
+        if not getattr(trainer, "enable_validation", False):
+            return 0.0
+        if self._val_s is not None:
+            return self._val_s
+        per_batch = self._sanity_per_batch
+        if per_batch is None:
+            per_batch = VALIDATION_BATCH_PER_STEP * (self.step_seconds() or 0.0)
+        return per_batch * _validation_batches(trainer)
+
+    def time_remaining(self, trainer=None) -> float:
+        """Training time left: the budget less the elapsed time, one validation and the margin."""
+        val = self.validation_seconds(trainer) if trainer is not None else (self._val_s or 0.0)
+        return max(self.total_s - self.elapsed() - val - self.margin_s, 0.0)
+
+    # --- hooks -------------------------------------------------------------------------------------------
+    def on_train_start(self, trainer, pl_module) -> None:
+        self._last_step_end = self._clock()
+        spent = self.elapsed()
+        if spent + self.margin_s >= self.total_s:
+            log.warning("the time budget (callbacks.time_budget.total, %.0f s) was spent before training started "
+                        "(%.0f s: world generation, setup and the sanity check); training stops after its first step. "
+                        "Raise the budget to train.", self.total_s, spent)
+
+    def on_train_batch_start(self, trainer, pl_module, batch, batch_idx) -> None:
+        if self._val_start is not None:  # the validation just run, with the checkpoints written after it
+            self._val_s = self._clock() - self._val_start
+            self._val_start = None
+            self._last_step_end = self._clock()
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        now = self._clock()
+        if self._last_step_end is not None:
+            self._steps.append(now - self._last_step_end)
+        self._last_step_end = now
+        self._check(trainer, "after step")
+
+    def on_validation_start(self, trainer, pl_module) -> None:
+        self._val_start = self._clock()
+        self._batches = 0
+
+    def on_validation_batch_end(self, trainer, pl_module, outputs, batch, batch_idx, dataloader_idx=0) -> None:
+        self._batches += 1
+
+    def on_validation_end(self, trainer, pl_module) -> None:
+        if trainer.sanity_checking:  # its batch count is num_sanity_val_steps: keep the time a batch
+            if self._batches and self._val_start is not None:
+                self._sanity_per_batch = (self._clock() - self._val_start) / self._batches
+            self._val_start = None
+            return
+        # Would one more step and another validation still fit? If not, this validation is the last.
+        if not trainer.should_stop:
+            self._check(trainer, "after validation", val_s=self._val_s_so_far())
+
+    def _val_s_so_far(self) -> float:
+        measured = self._clock() - self._val_start if self._val_start is not None else 0.0
+        return max(measured, self._val_s or 0.0)
+
+    def _check(self, trainer, where: str, val_s: float | None = None) -> None:
+        step = self.step_seconds()
+        val = self.validation_seconds(trainer) if val_s is None else val_s
+        needed = (step or 0.0) + val + self.margin_s
+        stop = self.total_s - self.elapsed() < needed
+        stop = bool(trainer.strategy.broadcast(stop))
+        if stop and not trainer.should_stop:
+            self.stop_reason = (f"time budget: stopping {where} {trainer.global_step}, {self.elapsed():.0f} s of "
+                                f"{self.total_s:.0f} s used; a step takes {step or 0.0:.1f} s, a validation "
+                                f"{val:.0f} s, and {self.margin_s:.0f} s are kept for the end")
+            log.info(self.stop_reason)
+        trainer.should_stop = trainer.should_stop or stop
+
+
+def _validation_batches(trainer) -> int:
+    """Batches one validation runs (after Lightning's limit_val_batches), 0 where unknown."""
+    counts = getattr(trainer, "num_val_batches", None) or []
+    return int(sum(c for c in counts if math.isfinite(c)))

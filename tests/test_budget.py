@@ -1,0 +1,136 @@
+"""The command's time budget: training stops early enough that the final validation and the end fit inside it."""
+
+from __future__ import annotations
+
+import logging
+
+import lightning as L
+import pytest
+import torch
+from torch.utils.data import DataLoader, TensorDataset
+
+from roadsfm import budget
+from roadsfm.budget import TimeBudget, parse_duration
+
+
+class FakeClock:
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+class TimedModel(L.LightningModule):
+    """A linear model whose setup, steps and validation batches cost fixed simulated seconds."""
+
+    def __init__(self, clock: FakeClock, setup_s: float, step_s: float, val_batch_s: float) -> None:
+        super().__init__()
+        self.layer = torch.nn.Linear(4, 1)
+        self.clock, self.setup_s, self.step_s, self.val_batch_s = clock, setup_s, step_s, val_batch_s
+        self.validations = 0  # full validations, the sanity check not counted
+
+    def setup(self, stage: str) -> None:  # where the synthetic world is generated
+        self.clock.now += self.setup_s
+
+    def training_step(self, batch, batch_idx):
+        self.clock.now += self.step_s
+        return self.layer(batch[0]).pow(2).mean()
+
+    def validation_step(self, batch, batch_idx):
+        self.clock.now += self.val_batch_s
+
+    def on_validation_epoch_end(self) -> None:
+        if not self.trainer.sanity_checking:
+            self.validations += 1
+
+    def configure_optimizers(self):
+        return torch.optim.SGD(self.parameters(), lr=0.01)
+
+
+def fit(tmp_path, total: float, setup_s: float = 50.0, step_s: float = 10.0, val_batch_s: float = 3.0):
+    """Epochs of 6 steps, a validation of 4 batches after each, a 1-batch sanity check; returns model, trainer, clock."""
+    clock = FakeClock()
+    timer = TimeBudget(total=total, margin_s=5.0, since="job", clock=clock)
+    model = TimedModel(clock, setup_s, step_s, val_batch_s)
+    data = DataLoader(TensorDataset(torch.randn(24, 4)), batch_size=4)
+    trainer = L.Trainer(max_epochs=100, limit_train_batches=6, limit_val_batches=4, num_sanity_val_steps=1,
+                        callbacks=[timer], logger=False, enable_checkpointing=False, enable_progress_bar=False,
+                        enable_model_summary=False, accelerator="cpu", default_root_dir=tmp_path)
+    trainer.fit(model, train_dataloaders=data, val_dataloaders=data)
+    return model, trainer, clock, timer
+
+
+def test_training_stops_mid_epoch_leaving_room_for_the_final_validation(tmp_path):
+    # setup 50 s + sanity 3 s; steps at 63..113, epoch validation 12 s (to 125), steps at 135..175:
+    # after step 11 (t = 175) 25 s are left, less than a step + a validation + the margin (10 + 12 + 5)
+    model, trainer, clock, timer = fit(tmp_path, total=200)
+    assert trainer.global_step == 11
+    assert model.validations == 2  # the epoch's and the final one Lightning runs on stopping
+    assert clock.now == pytest.approx(187.0) and clock.now <= 200 - 5
+    assert "after step 11" in timer.stop_reason
+
+
+def test_a_validation_without_room_for_one_more_is_the_last(tmp_path):
+    # after epoch 0's validation (t = 125) 25 s are left of 150: no further step, no second validation
+    model, trainer, clock, timer = fit(tmp_path, total=150)
+    assert trainer.global_step == 6 and model.validations == 1
+    assert clock.now == pytest.approx(125.0)
+    assert "after validation" in timer.stop_reason
+
+
+def test_before_any_validation_the_sanity_check_estimates_one(tmp_path):
+    # total 100: after step 3 (t = 83) 17 s are left; the estimate is 4 batches x 3 s from the sanity check
+    model, trainer, clock, timer = fit(tmp_path, total=100)
+    assert trainer.global_step == 3 and model.validations == 1
+    assert clock.now == pytest.approx(95.0) and clock.now <= 100 - 5
+
+
+def test_a_budget_spent_before_training_trains_one_step_and_says_so(tmp_path, caplog):
+    with caplog.at_level(logging.WARNING, logger="roadsfm.budget"):
+        model, trainer, clock, timer = fit(tmp_path, total=40)
+    assert trainer.global_step == 1 and model.validations == 1
+    assert any("callbacks.time_budget.total" in r.getMessage() for r in caplog.records)
+
+
+def test_the_time_left_for_training_leaves_out_a_validation_and_the_margin():
+    clock = FakeClock()
+    timer = TimeBudget(total=100, margin_s=5.0, since="job", clock=clock)
+    clock.now = 30.0
+    timer._val_s = 12.0
+    assert timer.time_remaining() == pytest.approx(100 - 30 - 12 - 5)
+    clock.now = 99.0
+    assert timer.time_remaining() == 0.0
+
+
+def test_the_first_budget_of_a_process_counts_from_its_start(monkeypatch):
+    monkeypatch.setattr(budget, "_process_clock_taken", False)
+    monkeypatch.setattr(budget, "seconds_since_process_start", lambda: 30.0)
+    clock = FakeClock()
+    first = TimeBudget(total=100, clock=clock)
+    second = TimeBudget(total=100, clock=clock)  # a later multirun job: its own start
+    assert first.elapsed() == pytest.approx(30.0) and second.elapsed() == pytest.approx(0.0)
+
+
+def test_this_process_has_a_start_time_on_linux():
+    seconds = budget.seconds_since_process_start()
+    assert seconds is None or 0.0 <= seconds < 7 * 24 * 3600
+
+
+def test_durations_read_as_lightnings_max_time_or_seconds():
+    assert parse_duration("00:00:20:00") == 1200.0
+    assert parse_duration("00:02:30:00") == 9000.0
+    assert parse_duration(90) == 90.0
+
+
+@pytest.mark.parametrize("bad", ["20:00", "00:00:xx:00", 0, -5, None, "00:00:00:00"])
+def test_a_bad_total_is_refused_naming_the_argument(bad):
+    with pytest.raises(ValueError, match="callbacks.time_budget.total"):
+        TimeBudget(total=bad)
+
+
+def test_a_bad_margin_or_clock_start_is_refused_naming_the_argument():
+    with pytest.raises(ValueError, match="callbacks.time_budget.margin_s"):
+        TimeBudget(total=60, margin_s=60)
+    with pytest.raises(ValueError, match="callbacks.time_budget.since"):
+        TimeBudget(total=60, since="epoch")
