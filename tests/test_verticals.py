@@ -164,28 +164,6 @@ def test_in_the_warmup_e_v_trains_the_mounting_alone(tiny_world, tmp_path):
     assert all(p.grad is None or not p.grad.any() for p in others)  # the per-frame residuals are held
 
 
-def test_warmup_vertical_network_lets_e_v_train_the_whole_ground_cnn_and_no_other_loss(tiny_world, tmp_path):
-    model = _warm_model(tiny_world, tmp_path, ["model.ground_net.learn_mounting=true",
-                                               "model.ground_warmup_vertical=network"])
-    batch = make_batch(2, 64, 160)
-    batch["road_mask"][:, :, 40:] = 1.0
-    batch["vertical_normal"] = torch.tensor([[0.02, -1.0, 0.01]] * 2)
-    batch["vertical_valid"] = torch.tensor([True, True])
-    out = model(batch["image"])
-    assert not out["normal"].requires_grad and not out["height"].requires_grad  # the other losses: detached
-    terms = model.compute_losses(batch, out)
-    (terms["total"] - model.loss_settings.vertical * terms["vertical"]).backward(retain_graph=True)
-    assert all(p.grad is None or not p.grad.any() for p in model.ground_net.parameters())
-    terms["vertical"].backward()
-    assert model.ground_net.head[-1].weight.grad.abs().sum() > 0  # the per-frame residuals train too
-    assert model.ground_net.mounting.grad[:2].abs().min() > 0
-
-
-def test_warmup_vertical_is_checked(tiny_world, tmp_path):
-    with pytest.raises(Exception, match="ground_warmup_vertical must be one of"):  # Hydra wraps the ValueError
-        _warm_model(tiny_world, tmp_path, ["model.ground_warmup_vertical=all"])
-
-
 @pytest.mark.parametrize("extra", [["loss.vertical=0", "model.ground_net.learn_mounting=true"], []])
 def test_without_e_v_or_a_mounting_the_warmup_holds_the_ground_cnn(tiny_world, tmp_path, extra):
     model = _warm_model(tiny_world, tmp_path, extra)

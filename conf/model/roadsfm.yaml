@@ -28,7 +28,6 @@ nonfinite: raise   # raise | skip
 log_images_every_n_epochs: 1
 channels_last: auto          # NHWC on GPUs, on AVX-512 CPUs and for native bf16; NCHW on AVX2 CPUs in float32 (roadsfm.hardware); true | false to force
 ground_warmup_steps: 0       # optimizer steps with the Ground-CNN held at its initial output (the prior)
-ground_warmup_vertical: mounting   # what E_v trains in the warm-up: mounting (alone) | network (the whole Ground-CNN); the other losses see the plane detached either way
 fused_photometric: true      # all scales and sources warped and scored at once (the same numbers as the plain loop)
 ground_unflipped: true       # the Ground-CNN sees flipped training samples mirrored back (a mounting roll stays learnable)
 compile_photometric: true    # torch.compile the fused SSIM + L1 + minimum: faster steps after a one-off compile (~30-80 s)

@@ -36,7 +36,6 @@ from roadsfm.visualize import log_images, validation_panels
 
 SCALE_MODES = ("height", "none")
 NONFINITE_POLICIES = ("raise", "skip")
-WARMUP_VERTICAL = ("mounting", "network")  # what E_v trains in the Ground-CNN's warm-up
 LOGGED_TERMS = ("photometric", "smoothness", "homography", "road_depth", "lateral", "vertical")
 
 
@@ -125,10 +124,6 @@ class RoadSfMModule(L.LightningModule):
             trains; the other losses see the plane detached) while the homography loss pulls the
             Pose-CNN's translation to metric scale; then it trains with the rest. 0: from the first
             step (the paper).
-        ground_warmup_vertical: what E_v trains in the warm-up: "mounting" (the learned mounting alone,
-            the per-frame residuals held) or "network" (the whole Ground-CNN, so that the plane follows
-            each frame's vertical structures from the first step). Either way the other losses see the
-            plane detached until the warm-up ends.
         fused_photometric: warp every source with every scale's depth in one sampling call and score
             them in one pass that filters the target's SSIM moments once (`geometry.warp_by_depths`,
             `losses.min_reprojection_losses`); False: the plain loop, scale by scale and source by
@@ -158,7 +153,6 @@ class RoadSfMModule(L.LightningModule):
         ground_warmup_steps: int = 0,
         fused_photometric: bool = True,
         ground_unflipped: bool = True,
-        ground_warmup_vertical: str = "mounting",
     ) -> None:
         super().__init__()
         self.loss_settings = LossSettings.from_mapping(loss)
@@ -169,8 +163,6 @@ class RoadSfMModule(L.LightningModule):
             raise ValueError(f"nonfinite must be one of {NONFINITE_POLICIES}, got {nonfinite!r}")
         if not (isinstance(ground_warmup_steps, int) and ground_warmup_steps >= 0):
             raise ValueError(f"ground_warmup_steps must be an integer >= 0, got {ground_warmup_steps!r}")
-        if ground_warmup_vertical not in WARMUP_VERTICAL:
-            raise ValueError(f"ground_warmup_vertical must be one of {WARMUP_VERTICAL}, got {ground_warmup_vertical!r}")
         if not camera_height > 0:
             raise ValueError(f"camera_height must be > 0 metres, got {camera_height!r}")
         if ground_net is None and (
@@ -196,7 +188,6 @@ class RoadSfMModule(L.LightningModule):
         self.channels_last_setting = check_channels_last(channels_last)
         self.channels_last = False
         self.ground_warmup_steps = int(ground_warmup_steps)
-        self.ground_warmup_vertical = ground_warmup_vertical
         if channels_last is True:
             self.set_channels_last(True)
         self.fused_photometric = bool(fused_photometric)
@@ -281,8 +272,6 @@ class RoadSfMModule(L.LightningModule):
             return self.ground_net(target)
         single = self._trainer is None or self.trainer.world_size == 1
         mounting = getattr(self.ground_net, "mounting", None)
-        if self.loss_settings.vertical > 0 and self.ground_warmup_vertical == "network":
-            return self.ground_net(target)  # E_v trains it all; _plane detaches the plane for the other losses
         if self.loss_settings.vertical > 0 and mounting is not None:
             # E_v trains the mounting in the warm-up: one offset for every frame keeps the plane that the
             # other losses see steady while the translation takes its metric scale
