@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import importlib.util
 import logging
 
 import lightning as L
 import pytest
 import torch
 from torch.utils.data import DataLoader, TensorDataset
+from train_helpers import REPO
 
 from roadsfm import budget
 from roadsfm.budget import TimeBudget, parse_duration
@@ -68,7 +70,7 @@ def test_training_stops_mid_epoch_leaving_room_for_the_final_validation(tmp_path
     assert trainer.global_step == 11
     assert model.validations == 2  # the epoch's and the final one Lightning runs on stopping
     assert clock.now == pytest.approx(187.0) and clock.now <= 200 - 5
-    assert "after step 11" in timer.stop_reason
+    assert "stopping after step 11," in timer.stop_reason
 
 
 def test_a_validation_without_room_for_one_more_is_the_last(tmp_path):
@@ -76,7 +78,7 @@ def test_a_validation_without_room_for_one_more_is_the_last(tmp_path):
     model, trainer, clock, timer = fit(tmp_path, total=150)
     assert trainer.global_step == 6 and model.validations == 1
     assert clock.now == pytest.approx(125.0)
-    assert "after validation" in timer.stop_reason
+    assert "stopping after the validation at step 6," in timer.stop_reason
 
 
 def test_before_any_validation_the_sanity_check_estimates_one(tmp_path):
@@ -103,18 +105,29 @@ def test_the_time_left_for_training_leaves_out_a_validation_and_the_margin():
     assert timer.time_remaining() == 0.0
 
 
-def test_the_first_budget_of_a_process_counts_from_its_start(monkeypatch):
-    monkeypatch.setattr(budget, "_process_clock_taken", False)
-    monkeypatch.setattr(budget, "seconds_since_process_start", lambda: 30.0)
+def test_the_first_budget_after_the_commands_mark_counts_from_it(monkeypatch):
     clock = FakeClock()
+    clock.now = 100.0
+    monkeypatch.setattr(budget, "_command_start", None)
+    budget.mark_command_start(70.0)  # train.py, at import: 30 s before the callbacks are built
     first = TimeBudget(total=100, clock=clock)
     second = TimeBudget(total=100, clock=clock)  # a later multirun job: its own start
     assert first.elapsed() == pytest.approx(30.0) and second.elapsed() == pytest.approx(0.0)
 
 
-def test_this_process_has_a_start_time_on_linux():
-    seconds = budget.seconds_since_process_start()
-    assert seconds is None or 0.0 <= seconds < 7 * 24 * 3600
+def test_without_a_mark_a_budget_counts_from_when_it_is_built(monkeypatch):
+    monkeypatch.setattr(budget, "_command_start", None)  # train() called from a notebook, not train.py
+    clock = FakeClock()
+    clock.now = 5000.0
+    assert TimeBudget(total=100, clock=clock).elapsed() == 0.0
+
+
+def test_importing_train_py_marks_the_commands_start(monkeypatch):
+    monkeypatch.setattr(budget, "_command_start", None)
+    spec = importlib.util.spec_from_file_location("train_entry", REPO / "train.py")
+    entry = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(entry)
+    assert budget._command_start == entry.STARTED
 
 
 def test_durations_read_as_lightnings_max_time_or_seconds():

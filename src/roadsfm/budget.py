@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import logging
 import math
-import os
 import statistics
 import time
 from collections import deque
@@ -22,7 +21,7 @@ log = logging.getLogger(__name__)
 VALIDATION_BATCH_PER_STEP = 0.5
 STEP_WINDOW = 20  # the step time is the median of this many recent steps
 
-_process_clock_taken = False  # the first budget of a process counts from the process start (see TimeBudget)
+_command_start: float | None = None  # time.monotonic() at the command's start (train.py); the next budget takes it
 
 
 def parse_duration(value, name: str = "total") -> float:
@@ -51,16 +50,11 @@ def parse_duration(value, name: str = "total") -> float:
     return seconds
 
 
-def seconds_since_process_start() -> float | None:
-    """How long this process has run (Linux: /proc/self/stat against /proc/uptime); None where unknown."""
-    try:
-        with open("/proc/self/stat") as f:
-            fields = f.read().rsplit(")", 1)[1].split()  # after the command name; fields[0] is field 3 (state)
-        with open("/proc/uptime") as f:
-            uptime = float(f.read().split()[0])
-        return max(uptime - int(fields[19]) / os.sysconf("SC_CLK_TCK"), 0.0)  # field 22: start time in ticks
-    except (OSError, ValueError, IndexError, AttributeError):
-        return None
+def mark_command_start(when: float | None = None) -> None:
+    """Record when the command started (a time.monotonic() value; now if None). The next TimeBudget built with
+    since="command" counts from it, and only that one: train.py marks its start once, at import."""
+    global _command_start
+    _command_start = time.monotonic() if when is None else float(when)
 
 
 class TimeBudget(Callback):
@@ -72,15 +66,16 @@ class TimeBudget(Callback):
     is the last one measured (from its start to the next training step), or, before the first, the sanity
     check's per-batch time times the validation batches.
 
-    total: 'DD:HH:MM:SS' or seconds. since: "command" counts from the start of the process for the first budget
-    a process builds (a single run: imports and world generation included) and from construction for any
-    later one (each job after the first of a Hydra multirun); "job" always counts from construction.
+    total: 'DD:HH:MM:SS' or seconds. since: "command" counts from the command's start where train.py marked
+    it (mark_command_start) for the first budget built after the mark (a single run: imports and world
+    generation included), and from construction otherwise (each job after the first of a Hydra multirun,
+    or train() called from a notebook); "job" always counts from construction.
     A run resumed from a checkpoint gets a new budget: this is the command's time, not the training's.
     """
 
     def __init__(self, total="00:00:20:00", margin_s: float = 20.0, since: str = "command",
                  clock: Callable[[], float] = time.monotonic) -> None:
-        global _process_clock_taken
+        global _command_start
         self.total_s = parse_duration(total, "callbacks.time_budget.total")
         if not (isinstance(margin_s, (int, float)) and math.isfinite(margin_s) and 0 <= margin_s < self.total_s):
             raise ValueError(f"callbacks.time_budget.margin_s must be >= 0 and below the total ({self.total_s:.0f} s), "
@@ -90,9 +85,8 @@ class TimeBudget(Callback):
         self.margin_s = float(margin_s)
         self._clock = clock
         self._start = clock()
-        if since == "command" and not _process_clock_taken:
-            self._start -= seconds_since_process_start() or 0.0
-            _process_clock_taken = True
+        if since == "command" and _command_start is not None:
+            self._start, _command_start = min(_command_start, self._start), None
         self._steps: deque[float] = deque(maxlen=STEP_WINDOW)
         self._last_step_end: float | None = None
         self._val_start: float | None = None
@@ -161,7 +155,7 @@ class TimeBudget(Callback):
             return
         # Would one more step and another validation still fit? If not, this validation is the last.
         if not trainer.should_stop:
-            self._check(trainer, "after validation", val_s=self._val_s_so_far())
+            self._check(trainer, "after the validation at step", val_s=self._val_s_so_far())
 
     def _val_s_so_far(self) -> float:
         measured = self._clock() - self._val_start if self._val_start is not None else 0.0
