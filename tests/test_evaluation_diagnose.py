@@ -226,3 +226,64 @@ def test_valley_command_prints_and_writes_the_scan(tiny_world, tmp_path, capsys)
     assert "w = 0.1: k 1.00:" in printed
     written = json.loads(out.read_text())
     assert written["samples"] == 2 and set(written["weights"]) == {"0.0", "0.1"}
+
+
+def _budget_case(n: int = 3):
+    """n pairs of a camera 1.65 m above a level road, driving 1 m forward and turning 0.5 deg a frame."""
+    gt_T = torch.cat([pose([0.0, 0.5, 0.0], [0.0, 0.0, -1.0]).double() for _ in range(n)])
+    planes = torch.tensor([[0.0, -1.0, 0.0, 1.65]] * n, dtype=torch.float64)
+    K = torch.tensor([[360.0, 0.0, 160.0], [0.0, 360.0, 48.0], [0.0, 0.0, 1.0]], dtype=torch.float64)
+    mask = np.zeros((96, 320), dtype=bool)
+    mask[60:, :] = True
+    return gt_T, planes, K, [mask] * n
+
+
+def test_error_budget_of_an_exact_prediction_is_zero_everywhere():
+    from roadsfm.evaluation.diagnose import homography_error_budget
+
+    gt_T, planes, K, masks = _budget_case()
+    budget = homography_error_budget(gt_T, gt_T, planes, planes, K, masks)
+    assert budget["pairs"] == 3
+    assert all(v["mean_px"] < 1e-6 for k, v in budget.items() if isinstance(v, dict) and "mean_px" in v)
+
+
+def test_error_budget_puts_a_too_long_translation_in_its_length_alone():
+    from roadsfm.evaluation.diagnose import homography_error_budget
+
+    gt_T, planes, K, masks = _budget_case()
+    pred_T = gt_T.clone()
+    pred_T[:, :3, 3] *= 1.2
+    budget = homography_error_budget(pred_T, gt_T, planes, planes, K, masks)
+    assert budget["ours"]["mean_px"] > 1.0
+    assert budget["true pose but our length"]["mean_px"] == pytest.approx(budget["ours"]["mean_px"], rel=1e-9)
+    assert budget["true pose but our translation"]["mean_px"] == pytest.approx(budget["ours"]["mean_px"], rel=1e-9)
+    for part in ("true pose but our rotation", "true pose but our direction", "true pose, our plane"):
+        assert budget[part]["mean_px"] < 1e-6, part
+    assert budget["translation_length_m"]["pred_mean"] == pytest.approx(1.2)
+
+
+def test_error_budget_checks_its_shapes():
+    from roadsfm.evaluation.diagnose import homography_error_budget
+
+    gt_T, planes, K, masks = _budget_case()
+    with pytest.raises(ValueError, match="pred_planes"):
+        homography_error_budget(gt_T, gt_T, planes[:2], planes, K, masks)
+    with pytest.raises(ValueError, match="masks"):
+        homography_error_budget(gt_T, gt_T, planes, planes, K, masks[:1])
+
+
+def test_homography_command_splits_a_checkpoints_error_on_the_test_sequence(tiny_world, trained_checkpoint, tmp_path, capsys):
+    out = tmp_path / "budget.json"
+    main(["homography", str(trained_checkpoint), f"data.root={tiny_world}", "data.num_workers=0", "progress=false",
+          "--out", str(out)])
+    saved = json.loads(out.read_text())
+    seq = next(iter(saved))
+    assert saved[seq]["pairs"] > 0 and saved[seq]["ours"]["mean_px"] > 0
+    assert saved[seq]["true pose, our plane"]["mean_px"] < saved[seq]["ours"]["mean_px"]  # two steps: the pose is far off
+    assert "true pose but our rotation" in capsys.readouterr().out
+
+
+def test_homography_command_names_a_missing_checkpoint(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        main(["homography", str(tmp_path / "none.ckpt")])
+    assert "does not exist" in capsys.readouterr().err

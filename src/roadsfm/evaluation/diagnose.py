@@ -6,6 +6,8 @@ with GT poses and planes (the synthetic world), prints the Pose-CNN's errors, th
 homography loss over pitch (or roll) offsets of the true plane under the true pose, the predicted pose, and
 mixes of the two (one error at a time). `... trajectory POSES.txt ...` prints the pitch of the road ahead in the camera frame along
 KITTI-format trajectories (KITTI's GT or a synthetic world's), the spread a Ground-CNN has to track.
+`... homography CKPT [overrides]` splits a checkpoint's road homography error on evaluate.py's synthetic
+test sequences into its plane, rotation and translation parts (homography_error_budget).
 """
 
 from __future__ import annotations
@@ -164,6 +166,54 @@ def homography_shift_px(K: torch.Tensor, T_a: torch.Tensor, plane_a: torch.Tenso
     masks = road_mask[:, 0].cpu().numpy() > 0.5
     return np.array([dense_homography_error(H_a[i], H_b[i], masks[i], stride) if masks[i].any() else np.nan
                      for i in range(len(masks))])
+
+
+# What the homography error budget swaps in, one at a time, into the true pose (mixed_pose's sources).
+BUDGET_POSE_PARTS = ("rotation", "translation", "direction", "length")
+
+
+def homography_error_budget(pred_T: torch.Tensor, gt_T: torch.Tensor, pred_planes: torch.Tensor,
+                            gt_planes: torch.Tensor, K: torch.Tensor, masks: Sequence[np.ndarray]) -> dict:
+    """Which part of a predicted road homography is wrong: the exact-H grid error (mean and median px over
+    the pairs, evaluation.homography.dense_homography_error on each mask's road pixels) of homographies built
+    from the truth with one predicted part put in at a time.
+
+    pred_T, gt_T (N, 4, 4) T_{t->s}; pred_planes, gt_planes (N, 4) (n, h) of frame t's road in its camera;
+    K (3, 3) of the pixels the masks (N of (H, W) bool) are in. Rows: "ours" (predicted pose and plane),
+    "true pose, our plane", "true pose but our <part>" with our plane for each BUDGET_POSE_PARTS, and
+    "our pose, true plane".
+    """
+    _check_T(pred_T, "pred_T")
+    _check_T(gt_T, "gt_T")
+    n = pred_T.shape[0]
+    for name, planes in (("pred_planes", pred_planes), ("gt_planes", gt_planes)):
+        if planes.shape != (n, 4):
+            raise ValueError(f"{name} must be (N, 4) with N = {n} pairs, got {tuple(planes.shape)}")
+    if len(masks) != n:
+        raise ValueError(f"masks must hold one road mask a pair ({n}), got {len(masks)}")
+    pred_T, gt_T, pred_planes, gt_planes = (x.double() for x in (pred_T, gt_T, pred_planes, gt_planes))
+    Ks = torch.as_tensor(K, dtype=torch.float64).expand(n, 3, 3)
+
+    def homographies(T, planes):
+        return plane_homography(Ks, T, planes[:, :3], planes[:, 3]).numpy()
+
+    exact = homographies(gt_T, gt_planes)
+    rows = {"ours": homographies(pred_T, pred_planes), "true pose, our plane": homographies(gt_T, pred_planes)}
+    for part in BUDGET_POSE_PARTS:
+        rows[f"true pose but our {part}"] = homographies(mixed_pose(pred_T, gt_T, part), pred_planes)
+    rows["our pose, true plane"] = homographies(pred_T, gt_planes)
+    out = {}
+    for name, Hs in rows.items():
+        errors = np.array([dense_homography_error(Hs[i], exact[i], masks[i]) for i in range(n)])
+        out[name] = {"mean_px": round(float(errors.mean()), 4), "median_px": round(float(np.median(errors)), 4)}
+    lengths = pred_T[:, :3, 3].norm(dim=1).numpy(), gt_T[:, :3, 3].norm(dim=1).numpy()
+    rotations = rotation_errors_deg(pred_T, torch.eye(4, dtype=torch.float64).expand_as(pred_T)).numpy()
+    true_rotations = rotation_errors_deg(gt_T, torch.eye(4, dtype=torch.float64).expand_as(gt_T)).numpy()
+    out["pairs"] = n
+    out["rotation_gain"] = _gain([rotations], [true_rotations])
+    out["translation_length_m"] = {"pred_mean": round(float(lengths[0].mean()), 4), "gt_mean": round(float(lengths[1].mean()), 4),
+                                   "corr": round(float(np.corrcoef(lengths[0], lengths[1])[0, 1]), 4) if n > 1 else None}
+    return out
 
 
 def _stats(rows: list[np.ndarray]) -> dict:
@@ -388,7 +438,8 @@ def _format_valley(result: dict) -> str:
 def main(argv: list[str] | None = None) -> int:
     """`python -m roadsfm.evaluation.diagnose plane CKPT [--batches N] [overrides]`,
     `python -m roadsfm.evaluation.diagnose trajectory POSES.txt [...]` or
-    `python -m roadsfm.evaluation.diagnose world [WORLD_DIR | --preset P --seed S]`."""
+    `python -m roadsfm.evaluation.diagnose world [WORLD_DIR | --preset P --seed S]` or
+    `python -m roadsfm.evaluation.diagnose homography CKPT [evaluate.py overrides]`."""
     import argparse
 
     parser = argparse.ArgumentParser(prog="python -m roadsfm.evaluation.diagnose", description=__doc__,
@@ -417,6 +468,10 @@ def main(argv: list[str] | None = None) -> int:
     v.add_argument("--offsets", type=float, nargs="+", default=list(DEFAULT_OFFSETS_DEG), help="pitch offsets, degrees")
     v.add_argument("--weights", type=float, nargs="+", default=list(DEFAULT_VALLEY_WEIGHTS), help="weights w of E_r")
     v.add_argument("--out", type=Path, help="also write the result as JSON here")
+    h = sub.add_parser("homography", help="which part of a checkpoint's road homography is wrong, on a synthetic test sequence")
+    h.add_argument("ckpt", help="a checkpoint written by train.py")
+    h.add_argument("overrides", nargs="*", help="evaluate.py overrides for the data, e.g. data.root=data/heldout/seed3917")
+    h.add_argument("--out", type=Path, help="also write the result as JSON here")
     w = sub.add_parser("world", help="the GT road planes of a synthetic world against the calibrated prior")
     w.add_argument("world_dir", nargs="?", type=Path, help="a written world (reads its planes_2.txt files)")
     w.add_argument("--preset", default=None, help="instead: a preset's trajectories, not rendered (default: default)")
@@ -440,6 +495,9 @@ def main(argv: list[str] | None = None) -> int:
         batches = itertools.islice(iter(datamodule.val_dataloader()), args.batches)
         result = valley_landscape(batches, datamodule.frame_ids, args.scales, args.offsets, args.weights)
         print(_format_valley(result))
+    elif args.command == "homography":
+        result = _run_homography(args, parser)
+        print(_format_budget(result))
     elif args.command == "plane":
         if args.batches < 1:
             parser.error(f"--batches must be at least 1, got {args.batches}")
@@ -504,6 +562,57 @@ def _run_plane(args, parser) -> dict:
     loader = datamodule.val_dataloader() if args.split == "val" else datamodule.train_dataloader()
     batches = itertools.islice(iter(loader), args.batches)
     return plane_diagnosis(model, batches, model.frame_ids, args.offsets, args.sources, args.tilt)
+
+
+def _run_homography(args, parser) -> dict:
+    """homography_error_budget over each test sequence of evaluate.py's data, on the pairs evaluate.py scores
+    against the exact H (runner.DENSE_HOMOGRAPHY_PAIRS evenly spaced consecutive frames)."""
+    import hydra
+    from hydra import compose, initialize_config_dir
+
+    from ..config import CONFIG_DIR, register_resolvers
+    from . import runner
+
+    if not Path(args.ckpt).is_file():
+        parser.error(f"checkpoint {args.ckpt} does not exist")
+    register_resolvers()
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+        cfg = compose("eval", overrides=[f"ckpt_path={args.ckpt}", *args.overrides])
+    predictor = runner.load_predictor(cfg, args.ckpt, set())
+    data = runner.EvaluationData(hydra.utils.instantiate(cfg.data), cfg)
+    result = {}
+    for seq in data.sequences:
+        gt_poses, gt_planes = data.gt_poses(seq), data.gt_planes(seq)
+        if gt_poses is None or gt_planes is None:
+            parser.error(f"sequence {seq} has no GT poses and planes: the budget needs the exact H (a synthetic world)")
+        frames = data.frames(seq)
+        pred = runner.predict_sequence(predictor, data.layout, seq, frames[1:], int(cfg.batch_size), progress=False)
+        if pred.normals is None:
+            parser.error(f"{args.ckpt} has no Ground-CNN: there is no predicted plane to build a homography from")
+        index = {f: i for i, f in enumerate(frames[1:])}
+        step = max(1, (len(frames) - 1) // runner.DENSE_HOMOGRAPHY_PAIRS)
+        targets = [f for f in frames[1::step] if data.road_mask(seq, f) is not None]
+        rows = [index[t] for t in targets]
+        gt_T = np.stack([np.linalg.solve(gt_poses[t - 1], gt_poses[t]) for t in targets])
+        pred_planes = np.concatenate([pred.normals[rows], pred.heights[rows, None]], axis=1)
+        result[seq] = homography_error_budget(
+            torch.from_numpy(pred.rel_poses[rows]), torch.from_numpy(gt_T), torch.from_numpy(pred_planes),
+            torch.from_numpy(np.asarray(gt_planes[targets], dtype=np.float64)), torch.from_numpy(data.native_K(seq)),
+            [data.road_mask(seq, t) for t in targets])
+    return result
+
+
+def _format_budget(result: dict) -> str:
+    lines = []
+    for seq, r in result.items():
+        lines.append(f"sequence {seq}: road homography error against the exact H, {r['pairs']} pairs (mean / median px)")
+        for name, v in r.items():
+            if isinstance(v, dict) and "mean_px" in v:
+                lines.append(f"  {name:32s} {v['mean_px']:8.3f} / {v['median_px']:.3f}")
+        lines.append(f"  rotation gain x / y / z: {r['rotation_gain']['slope']}; translation length m, "
+                     f"predicted / true: {r['translation_length_m']['pred_mean']} / {r['translation_length_m']['gt_mean']} "
+                     f"(correlation {r['translation_length_m']['corr']})")
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":
