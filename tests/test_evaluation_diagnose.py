@@ -287,3 +287,10 @@ def test_homography_command_names_a_missing_checkpoint(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["homography", str(tmp_path / "none.ckpt")])
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_command_line_overrides_name_their_config_keys():
+    from roadsfm.evaluation.runner import override_keys
+
+    assert override_keys(["data.height=96", "+data.root=/w", "~callbacks.x", "camera_height=1.7"]) == {
+        "data.height", "data.root", "callbacks.x", "camera_height"}

@@ -129,9 +129,8 @@ class TimeBudget(Callback):
 
     def on_train_batch_start(self, trainer, pl_module, batch, batch_idx) -> None:
         if self._val_start is not None:  # the validation just run, with the checkpoints written after it
-            self._val_s = self._clock() - self._val_start
-            self._val_start = None
-            self._last_step_end = self._clock()
+            now = self._clock()
+            self._val_s, self._val_start, self._last_step_end = now - self._val_start, None, now
 
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
         now = self._clock()

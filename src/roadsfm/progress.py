@@ -11,6 +11,8 @@ from collections.abc import Iterable, Iterator
 
 from lightning.pytorch.callbacks import ProgressBar, RichProgressBar, Timer
 
+from roadsfm.budget import TimeBudget
+
 log = logging.getLogger(__name__)
 
 
@@ -109,8 +111,6 @@ class PlainProgressBar(ProgressBar):
 
 def _time_limits(trainer) -> list[float]:
     """Training seconds left under trainer.max_time (Timer) and under the command's TimeBudget, where set."""
-    from roadsfm.budget import TimeBudget
-
     out = []
     for c in trainer.callbacks:
         if isinstance(c, Timer) and c.time_remaining() is not None:

@@ -23,6 +23,7 @@ from kornia.geometry.conversions import axis_angle_to_rotation_matrix, rotation_
 
 from ..atomic import atomic_write_text
 from ..geometry import TILTS, plane_homography, tilt_normals
+from ..geometry.pose import relative_transform
 from ..losses import homography_loss, road_depth_loss
 from .ground import ground_normal_errors, normal_angle_deg, normal_tilts_deg
 from .homography import dense_homography_error
@@ -566,7 +567,7 @@ def _run_plane(args, parser) -> dict:
 
 def _run_homography(args, parser) -> dict:
     """homography_error_budget over each test sequence of evaluate.py's data, on the pairs evaluate.py scores
-    against the exact H (runner.DENSE_HOMOGRAPHY_PAIRS evenly spaced consecutive frames)."""
+    against the exact H (runner.dense_homography_targets)."""
     import hydra
     from hydra import compose, initialize_config_dir
 
@@ -578,7 +579,7 @@ def _run_homography(args, parser) -> dict:
     register_resolvers()
     with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
         cfg = compose("eval", overrides=[f"ckpt_path={args.ckpt}", *args.overrides])
-    predictor = runner.load_predictor(cfg, args.ckpt, set())
+    predictor = runner.load_predictor(cfg, args.ckpt, runner.override_keys(args.overrides))
     data = runner.EvaluationData(hydra.utils.instantiate(cfg.data), cfg)
     result = {}
     for seq in data.sequences:
@@ -590,10 +591,9 @@ def _run_homography(args, parser) -> dict:
         if pred.normals is None:
             parser.error(f"{args.ckpt} has no Ground-CNN: there is no predicted plane to build a homography from")
         index = {f: i for i, f in enumerate(frames[1:])}
-        step = max(1, (len(frames) - 1) // runner.DENSE_HOMOGRAPHY_PAIRS)
-        targets = [f for f in frames[1::step] if data.road_mask(seq, f) is not None]
+        targets = runner.dense_homography_targets(data, seq, frames)
         rows = [index[t] for t in targets]
-        gt_T = np.stack([np.linalg.solve(gt_poses[t - 1], gt_poses[t]) for t in targets])
+        gt_T = relative_transform(gt_poses[targets], gt_poses[[t - 1 for t in targets]])
         pred_planes = np.concatenate([pred.normals[rows], pred.heights[rows, None]], axis=1)
         result[seq] = homography_error_budget(
             torch.from_numpy(pred.rel_poses[rows]), torch.from_numpy(gt_T), torch.from_numpy(pred_planes),

@@ -54,13 +54,18 @@ CHECKPOINT_KEYS = (("data.height", "height"), ("data.width", "width"), ("camera_
                    ("normal_prior", "normal_prior"))
 
 
+def override_keys(overrides) -> set[str]:
+    """The config keys of command-line overrides, e.g. ['data.height=96', '+x=1'] -> {'data.height', 'x'}."""
+    return {o.split("=", 1)[0].lstrip("+~") for o in overrides}
+
+
 def _explicit_overrides() -> set[str]:
     """Config keys set on the command line (Hydra's task overrides), e.g. {'data.height', 'camera_height'}."""
     from hydra.core.hydra_config import HydraConfig
 
     if not HydraConfig.initialized():
         return set()
-    return {o.split("=", 1)[0].lstrip("+~") for o in HydraConfig.get().overrides.task}
+    return override_keys(HydraConfig.get().overrides.task)
 
 
 def load_predictor(cfg: DictConfig, ckpt_path: str, explicit: set[str]) -> Predictor:
@@ -412,10 +417,16 @@ def _evaluate_homography(seq, pred, data, frames, gt_poses, gt_planes, K_native,
         figures.append(report.plot_reprojection_errors(per_pair, out_dir / f"homography_reprojection_{seq}.png", per_pair_title))
 
 
+def dense_homography_targets(data, seq, frames) -> list[int]:
+    """The frames t whose pair (t, t - 1) is scored against the exact H: up to DENSE_HOMOGRAPHY_PAIRS of them,
+    evenly spaced, each with a road mask."""
+    step = max(1, (len(frames) - 1) // DENSE_HOMOGRAPHY_PAIRS)
+    return [f for f in frames[1::step] if data.road_mask(seq, f) is not None]
+
+
 def _dense_homography(seq, pred, data, frames, gt_poses, gt_planes, K_native, metrics):
     """Mean distance between each method's H p and the exact H p over the road pixels of frame t."""
-    step = max(1, (len(frames) - 1) // DENSE_HOMOGRAPHY_PAIRS)
-    targets = [f for f in frames[1::step] if data.road_mask(seq, f) is not None]
+    targets = dense_homography_targets(data, seq, frames)
     if not targets:
         return None
     errors: dict[str, list] = {"orb": [], "sift": []}
