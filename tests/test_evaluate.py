@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 import torch
 from train_helpers import compose_config, tiny_overrides
@@ -39,6 +40,46 @@ def test_evaluate_writes_metrics_json_report_and_figures(tiny_world, trained_che
     assert "Table 1" in report and "SIFT" in report
     assert (tmp_path / f"trajectory_{seq}.png").stat().st_size > 1000
     assert (tmp_path / f"depth_{seq}.png").is_file() and (tmp_path / f"ground_normal_{seq}.png").is_file()
+
+
+def test_evaluate_on_kitti_raw_scores_eigen_depth_and_the_ground_beside_prior_and_verticals(tiny_world, trained_checkpoint, tmp_path):
+    """data=kitti_raw end to end on the tiny world's raw drives (velodyne scans and road_02 masks in the
+    KITTI raw layout): Eigen depth, and the ground normal against a plane fitted to the lidar road points,
+    with the calibrated prior's and the vanishing point's rows on the same frames."""
+    from roadsfm.data.kitti.odometry import KittiOdometryLayout
+    from roadsfm.evaluation.ground import ground_normal_errors
+
+    overrides = ["data=kitti_raw", f"data.root={tiny_world / 'raw'}", f"data.splits_dir={tiny_world / 'splits'}",
+                 "data.split=synthetic", "data.test_split=synthetic", "data.height=64", "data.width=160",
+                 "data.num_workers=0", "progress=false", f"ckpt_path={trained_checkpoint}", "evaluations=[depth,ground]"]
+    cfg = compose_config("eval", overrides, tmp_path)
+    metrics = evaluate(cfg)
+    saved = json.loads((tmp_path / "metrics.json").read_text())
+    assert saved["depth"]["median"]["images"] > 0 and 0 < saved["depth"]["median"]["abs_rel"] < 1
+    ground = saved["ground"]
+    assert "velodyne" in ground["gt"] and ground["frames"] > 0
+    assert ground["prior"]["frames"] == ground["frames"] == ground["verticals"]["frames"]
+    assert 0 <= ground["verticals"]["found"] <= ground["frames"]
+    # the lidar plane fit is the world's exact plane to a fraction of a degree: the prior's error against it
+    # is the prior's error against the exact planes of the same frames
+    entries = hydra_dataset_entries(cfg)
+    layout = KittiOdometryLayout(tiny_world / "odometry")
+    exact = np.stack([layout.planes(f"{int(e.folder.split('_drive_')[1][:4]) - 1:02d}", "l")[e.frame, :3] for e in entries])
+    at_exact = ground_normal_errors(np.tile(np.array([0.0, -1.0, 0.0]), (len(exact), 1)), exact)["mean_deg"]
+    assert ground["prior"]["mean_deg"] == pytest.approx(at_exact, abs=0.3)
+    assert metrics["ground"]["prior"]["mean_deg"] == pytest.approx(ground["prior"]["mean_deg"])
+    report = (tmp_path / "report.md").read_text()
+    assert "calibrated prior" in report and "vertical vanishing point" in report
+    assert (tmp_path / "depth_eigen.png").is_file()
+
+
+def hydra_dataset_entries(cfg):
+    """The test split's entries of the data module cfg.data names, in evaluate.py's order."""
+    import hydra
+
+    dm = hydra.utils.instantiate(cfg.data)
+    dm.prepare_data()
+    return dm.dataset("test").entries
 
 
 def test_evaluate_without_checkpoint_scores_the_baselines_alone(tiny_world, tmp_path):

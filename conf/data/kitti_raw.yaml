@@ -12,6 +12,7 @@ eval_batch_size: null
 num_workers: 4
 persistent_workers: true
 frame_ids: [0, -1, 1]
+test_frame_ids: [0]   # evaluate.py scores Eigen depth on the target frame alone, as Monodepth2's evaluate_depth
 color_augment: true
 flip_augment: true
 missing_mask: error   # error | skip_homography

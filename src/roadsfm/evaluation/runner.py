@@ -489,17 +489,32 @@ def _gt_homography(gt_poses, gt_planes, t: int, s: int, K: np.ndarray) -> np.nda
     )[0].numpy()
 
 
+def _vertical_normal(image: np.ndarray, K: np.ndarray, road: np.ndarray | None, prior) -> tuple[np.ndarray, bool]:
+    """The geometric baseline's normal (3,) of one native RGB frame: the vanishing point of its vertical
+    structures (geometry.verticals) outside the road mask, or the prior where it finds none; and whether
+    it found one."""
+    est = vertical_normal(cv2.cvtColor(image, cv2.COLOR_RGB2GRAY), np.asarray(K, dtype=np.float64), road)
+    return (est.normal, True) if est.valid else (np.asarray(prior, dtype=np.float64), False)
+
+
 def _vertical_normals(seq, frames, prior, data, K_native) -> tuple[np.ndarray, int]:
-    """The geometric baseline's normals (N, 3): each frame's vanishing point of its vertical structures
-    (geometry.verticals) at native resolution, outside the road mask; frames without one get the prior.
-    Returns the normals and how many frames had an estimate."""
-    normals, found = np.tile(np.asarray(prior, dtype=np.float64), (len(frames), 1)), 0
-    K = np.asarray(K_native, dtype=np.float64)
-    for i, f in enumerate(frames):
-        est = vertical_normal(cv2.cvtColor(data.image(seq, f), cv2.COLOR_RGB2GRAY), K, data.road_mask(seq, f))
-        if est.valid:
-            normals[i], found = est.normal, found + 1
-    return normals, found
+    """_vertical_normal over a sequence's frames: the normals (N, 3) and how many frames had an estimate."""
+    found = [_vertical_normal(data.image(seq, f), K_native, data.road_mask(seq, f), prior) for f in frames]
+    return np.stack([n for n, _ in found]), sum(ok for _, ok in found)
+
+
+def _ground_rows(pred: np.ndarray, gt: np.ndarray, prior, verticals: np.ndarray, found: int, source: str) -> dict:
+    """metrics["ground"]: our normals (N, 3) against the GT's (N, 3, NaN where a frame has none), with the
+    calibrated prior N_bar's row under "prior" and the vertical vanishing point's under "verticals", on the
+    same frames."""
+    rows = ground_normal_errors(pred, gt)
+    rows["gt"] = source
+    summary = ("mean_deg", "median_deg", "frames", "offset_removed_mean_deg")
+    at_prior = ground_normal_errors(np.tile(np.asarray(prior, dtype=np.float64), (len(gt), 1)), gt)
+    rows["prior"] = {k: at_prior[k] for k in summary}
+    at_verticals = ground_normal_errors(verticals, gt)
+    rows["verticals"] = {k: at_verticals[k] for k in summary} | {"found": int(found)}
+    return rows
 
 
 def _evaluate_ground(seq, pred, prior, data, gt_planes, K_native, metrics, figures, out_dir):
@@ -527,15 +542,8 @@ def _evaluate_ground(seq, pred, prior, data, gt_planes, K_native, metrics, figur
     verticals, found = _vertical_normals(seq, frames, prior, data, K_native)
     store["verticals"].append(verticals)
     store["found"] += found
-    gt_all = np.concatenate(store["gt"])
-    pooled = ground_normal_errors(np.concatenate(store["pred"]), gt_all)
-    pooled["gt"] = source
-    summary = ("mean_deg", "median_deg", "frames", "offset_removed_mean_deg")
-    at_prior = ground_normal_errors(np.tile(prior, (len(gt_all), 1)), gt_all)
-    pooled["prior"] = {k: at_prior[k] for k in summary}
-    at_verticals = ground_normal_errors(np.concatenate(store["verticals"]), gt_all)
-    pooled["verticals"] = {k: at_verticals[k] for k in summary} | {"found": store["found"]}
-    metrics["ground"] = pooled
+    metrics["ground"] = _ground_rows(np.concatenate(store["pred"]), np.concatenate(store["gt"]), prior,
+                                     np.concatenate(store["verticals"]), store["found"], source)
     if gt_planes is not None:
         i = len(frames) // 2
         figures.append(report.plot_normal_arrows(
@@ -545,30 +553,38 @@ def _evaluate_ground(seq, pred, prior, data, gt_planes, K_native, metrics, figur
 
 
 def _evaluate_raw(model, data, cfg, metrics, figures, out_dir, wanted, precision, progress):
+    """Eigen depth over the KITTI raw test split and, where a frame has a road mask, its ground normal
+    against a plane fitted to its velodyne road points, beside the prior's and the vanishing point's."""
     dataset = data.dm.dataset("test")
     rows = _depth_store()
-    gts, preds = [], []
+    prior = np.asarray(model.spec.normal_prior, dtype=np.float64)
+    gts, preds, verticals, found = [], [], [], 0
     examples = []
     loader = DataLoader(dataset, batch_size=int(cfg.batch_size), shuffle=False, num_workers=0)
     for batch in track(loader, len(dataset), "eigen depth", enabled=progress, size=lambda b: b["image"].shape[0]):
         out = {k: (v.cpu() if torch.is_tensor(v) else v) for k, v in model.infer(batch["image"][:, 0].to(model.device)).items()}
         for k in range(batch["image"].shape[0]):
             e = dataset.entries[int(batch["index"][k])]
+            native = read_image(data.layout.image_path(e.folder, e.frame, e.side))
             gt = eigen_gt_depth(data.layout.calib(e.folder, e.side), read_velodyne(data.layout.velodyne_path(e.folder, e.frame)),
-                                read_image(data.layout.image_path(e.folder, e.frame, e.side)).shape[:2])
+                                native.shape[:2])
             _score_depth(rows, gt, out, k, skip_empty=False)
             if out["normal"] is not None and "ground" in wanted:
                 mask_path = data.mask_rule.mask_path(data.layout.image_path(e.folder, e.frame, e.side), data.layout.root)
                 if mask_path.is_file():
-                    plane = plane_from_depth(gt, read_mask(mask_path) > 0, data.layout.intrinsics(e.folder, e.side))
+                    road, K = read_mask(mask_path) > 0, data.layout.intrinsics(e.folder, e.side)
+                    plane = plane_from_depth(gt, road, K)
                     gts.append(plane[0] if plane is not None else np.full(3, np.nan))
                     preds.append(out["normal"][k].double().numpy())
+                    normal, ok = _vertical_normal(native, K, road, prior)
+                    verticals.append(normal)
+                    found += ok
             if len(examples) < 3:
                 examples.append(((batch["image"][k, 0].permute(1, 2, 0).numpy() * 255).astype(np.uint8), out["depth"][k, 0].float().numpy()))
     _store_depth_summaries(metrics, rows)
     if preds:
-        metrics["ground"] = ground_normal_errors(np.stack(preds), np.stack(gts))
-        metrics["ground"]["gt"] = "RANSAC plane fit to velodyne road points (inlier ratio >= 0.6)"
+        metrics["ground"] = _ground_rows(np.stack(preds), np.stack(gts), prior, np.stack(verticals), found,
+                                         "RANSAC plane fit to velodyne road points (inlier ratio >= 0.6)")
     if examples:
         images, depths = zip(*examples)
         figures.append(report.plot_depth_maps(list(images), list(depths), out_dir / "depth_eigen.png"))
