@@ -130,13 +130,15 @@ def test_importing_train_py_marks_the_commands_start(monkeypatch):
     assert budget._command_start == entry.STARTED
 
 
-def test_durations_read_as_lightnings_max_time_or_seconds():
+def test_durations_read_as_lightnings_max_time_hh_mm_ss_or_seconds():
     assert parse_duration("00:00:20:00") == 1200.0
     assert parse_duration("00:02:30:00") == 9000.0
+    assert parse_duration("01:00:00:05") == 86405.0
+    assert parse_duration("02:00:00") == 7200.0  # HH:MM:SS, as a user writes two hours
     assert parse_duration(90) == 90.0
 
 
-@pytest.mark.parametrize("bad", ["20:00", "00:00:xx:00", 0, -5, None, "00:00:00:00"])
+@pytest.mark.parametrize("bad", ["20:00", "1:00:00:00:00", "00:00:xx:00", 0, -5, None, "00:00:00:00", "00:00:00"])
 def test_a_bad_total_is_refused_naming_the_argument(bad):
     with pytest.raises(ValueError, match="callbacks.time_budget.total"):
         TimeBudget(total=bad)

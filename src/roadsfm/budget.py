@@ -25,10 +25,11 @@ _command_start: float | None = None  # time.monotonic() at the command's start (
 
 
 def parse_duration(value, name: str = "total") -> float:
-    """Seconds in `value`: 'DD:HH:MM:SS' (Lightning's max_time format), a number of seconds or a timedelta.
+    """Seconds in `value`: 'DD:HH:MM:SS' (Lightning's max_time format) or 'HH:MM:SS', a number of seconds
+    or a timedelta.
 
-    >>> parse_duration("00:00:20:00")
-    1200.0
+    >>> parse_duration("00:00:20:00"), parse_duration("02:00:00")
+    (1200.0, 7200.0)
     """
     if isinstance(value, timedelta):
         seconds = value.total_seconds()
@@ -37,14 +38,15 @@ def parse_duration(value, name: str = "total") -> float:
     elif isinstance(value, str):
         parts = value.split(":")
         try:
-            if len(parts) != 4:
+            if len(parts) not in (3, 4):
                 raise ValueError
-            days, hours, minutes, secs = (float(p) for p in parts)
+            days, hours, minutes, secs = (float(p) for p in ["0"] * (4 - len(parts)) + parts)
         except ValueError:
-            raise ValueError(f"{name} must be 'DD:HH:MM:SS' (e.g. '00:00:20:00') or seconds, got {value!r}") from None
+            raise ValueError(f"{name} must be 'DD:HH:MM:SS' (e.g. '00:00:20:00'), 'HH:MM:SS' or seconds, "
+                             f"got {value!r}") from None
         seconds = ((days * 24 + hours) * 60 + minutes) * 60 + secs
     else:
-        raise ValueError(f"{name} must be 'DD:HH:MM:SS' or a number of seconds, got {value!r}")
+        raise ValueError(f"{name} must be 'DD:HH:MM:SS', 'HH:MM:SS' or a number of seconds, got {value!r}")
     if not (math.isfinite(seconds) and seconds > 0):
         raise ValueError(f"{name} must be a positive duration, got {value!r}")
     return seconds
