@@ -591,14 +591,15 @@ def _run_homography(args, parser) -> dict:
         if pred.normals is None:
             parser.error(f"{args.ckpt} has no Ground-CNN: there is no predicted plane to build a homography from")
         index = {f: i for i, f in enumerate(frames[1:])}
-        targets = runner.dense_homography_targets(data, seq, frames)
+        masks = runner.dense_homography_targets(data, seq, frames)
+        targets = list(masks)
         rows = [index[t] for t in targets]
         gt_T = relative_transform(gt_poses[targets], gt_poses[[t - 1 for t in targets]])
         pred_planes = np.concatenate([pred.normals[rows], pred.heights[rows, None]], axis=1)
         result[seq] = homography_error_budget(
             torch.from_numpy(pred.rel_poses[rows]), torch.from_numpy(gt_T), torch.from_numpy(pred_planes),
             torch.from_numpy(np.asarray(gt_planes[targets], dtype=np.float64)), torch.from_numpy(data.native_K(seq)),
-            [data.road_mask(seq, t) for t in targets])
+            list(masks.values()))
     return result
 
 

@@ -37,7 +37,7 @@ from .ground import ground_normal_errors, plane_from_depth
 from .homography import dense_homography_error
 from roadsfm.atomic import atomic_write_text
 
-from .metrics_io import set_metric, write_metrics_json
+from .metrics_io import get_metric, set_metric, write_metrics_json
 from .odometry import ALIGN_MODES, chain_relative_poses, kitti_odometry_errors
 from .pairs import build_homography_pairs, load_pairs, pairs_file, save_pairs, score_on_pairs
 
@@ -417,11 +417,12 @@ def _evaluate_homography(seq, pred, data, frames, gt_poses, gt_planes, K_native,
         figures.append(report.plot_reprojection_errors(per_pair, out_dir / f"homography_reprojection_{seq}.png", per_pair_title))
 
 
-def dense_homography_targets(data, seq, frames) -> list[int]:
-    """The frames t whose pair (t, t - 1) is scored against the exact H: up to DENSE_HOMOGRAPHY_PAIRS of them,
-    evenly spaced, each with a road mask."""
+def dense_homography_targets(data, seq, frames) -> dict[int, np.ndarray]:
+    """The frames t whose pair (t, t - 1) is scored against the exact H, with their road masks (H, W) bool:
+    up to DENSE_HOMOGRAPHY_PAIRS of them, evenly spaced, each with a road mask, in frame order."""
     step = max(1, (len(frames) - 1) // DENSE_HOMOGRAPHY_PAIRS)
-    return [f for f in frames[1::step] if data.road_mask(seq, f) is not None]
+    masks = {f: data.road_mask(seq, f) for f in frames[1::step]}
+    return {f: mask for f, mask in masks.items() if mask is not None}
 
 
 def _dense_homography(seq, pred, data, frames, gt_poses, gt_planes, K_native, metrics):
@@ -434,10 +435,9 @@ def _dense_homography(seq, pred, data, frames, gt_poses, gt_planes, K_native, me
         errors["ours"] = []
     failures = dict.fromkeys(errors, 0)
     example = None
-    for t in targets:
+    for t, mask in targets.items():
         s = t - 1
         H_gt = _gt_homography(gt_poses, gt_planes, t, s, K_native)
-        mask = data.road_mask(seq, t)
         estimates = _estimate_baselines(data, seq, t, s)
         if pred is not None:
             estimates["ours"] = pred.homographies.get(t)
@@ -454,8 +454,6 @@ def _dense_homography(seq, pred, data, frames, gt_poses, gt_planes, K_native, me
             example = [t, s, pts_t, mapped[:, :2] / mapped[:, 2:], {m: H for m, H in estimates.items() if H is not None}]
     for method, values in errors.items():
         key = f"homography.{method}"
-        from .metrics_io import get_metric
-
         entry = dict(get_metric(metrics, key) or {"mean_px": None, "median_px": None, "pairs": 0})
         entry.update(dense_px=float(np.mean(values)), dense_median_px=float(np.median(values)),
                      dense_pairs=len(values), dense_failures=failures[method])
@@ -465,8 +463,6 @@ def _dense_homography(seq, pred, data, frames, gt_poses, gt_planes, K_native, me
 
 def _accumulate(metrics: dict, key: str, entry: dict) -> None:
     """Pairs of several sequences are pooled: means weighted by pair counts, medians of the last sequence."""
-    from .metrics_io import get_metric
-
     old = get_metric(metrics, key)
     if old is None:
         set_metric(metrics, key, entry)
@@ -565,12 +561,13 @@ def _evaluate_raw(model, data, cfg, metrics, figures, out_dir, wanted, precision
         out = {k: (v.cpu() if torch.is_tensor(v) else v) for k, v in model.infer(batch["image"][:, 0].to(model.device)).items()}
         for k in range(batch["image"].shape[0]):
             e = dataset.entries[int(batch["index"][k])]
-            native = read_image(data.layout.image_path(e.folder, e.frame, e.side))
+            image_path = data.layout.image_path(e.folder, e.frame, e.side)
+            native = read_image(image_path)
             gt = eigen_gt_depth(data.layout.calib(e.folder, e.side), read_velodyne(data.layout.velodyne_path(e.folder, e.frame)),
                                 native.shape[:2])
             _score_depth(rows, gt, out, k, skip_empty=False)
             if out["normal"] is not None and "ground" in wanted:
-                mask_path = data.mask_rule.mask_path(data.layout.image_path(e.folder, e.frame, e.side), data.layout.root)
+                mask_path = data.mask_rule.mask_path(image_path, data.layout.root)
                 if mask_path.is_file():
                     road, K = read_mask(mask_path) > 0, data.layout.intrinsics(e.folder, e.side)
                     plane = plane_from_depth(gt, road, K)
