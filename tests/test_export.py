@@ -57,3 +57,28 @@ def test_export_rejects_an_unknown_format_and_a_low_opset(trained_checkpoint, tm
         export(compose_config("export", [f"ckpt_path={trained_checkpoint}", f"out={tmp_path}", "format=tflite"], tmp_path))
     with pytest.raises(ValueError, match="opset must be >= 17"):
         export(compose_config("export", [f"ckpt_path={trained_checkpoint}", f"out={tmp_path}", "opset=13"], tmp_path))
+
+
+def test_a_ground_cnn_with_a_pooling_grid_exports_to_onnx_at_any_batch(tmp_path):
+    """model.ground_net.pool_grid cuts the feature map into cells of a size fixed at export: the graph
+    runs at another batch size and matches PyTorch (the trained checkpoint above has the paper's global pooling)."""
+    ort = pytest.importorskip("onnxruntime")
+    from roadsfm.inference import GroundGraph
+    from roadsfm.models import GroundNet
+    from roadsfm.models.resnet import fold_batchnorm
+
+    torch.manual_seed(0)
+    net = GroundNet(pool_grid=(1, 4))
+    with torch.no_grad():
+        net.head[-1].weight.normal_(std=0.1)  # off the prior, so that the cells matter
+    graph = GroundGraph(fold_batchnorm(net.eval())).eval()
+    path = tmp_path / "ground.onnx"
+    with torch.no_grad():
+        torch.onnx.export(graph, (torch.rand(2, 3, 64, 160),), str(path), input_names=["image"],
+                          output_names=["normal", "height"], dynamic_axes={n: {0: "batch"} for n in ("image", "normal", "height")},
+                          opset_version=17, dynamo=False)
+        image = torch.rand(3, 3, 64, 160)
+        normal, height = graph(image)
+    got_normal, got_height = ort.InferenceSession(str(path)).run(None, {"image": image.numpy()})
+    assert np.abs(got_normal - normal.numpy()).max() < 1e-5 and np.abs(got_height - height.numpy()).max() < 1e-5
+    assert normal[:, 0].abs().max() > 1e-4  # the roll the grid head gives is not the prior's 0

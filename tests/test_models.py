@@ -9,7 +9,7 @@ import torchvision
 from roadsfm.geometry import invert_transform, pose_vec_to_transform
 from roadsfm.models import DepthNet, GroundNet, PoseNet, ResnetEncoder, default_weights_path, disp_to_depth
 from roadsfm.models.resnet import fold_batchnorm
-from roadsfm.models.ground import ANGLE_RESIDUAL_SCALE, HEIGHT_RESIDUAL_SCALE
+from roadsfm.models.ground import ANGLE_RESIDUAL_SCALE, HEIGHT_RESIDUAL_SCALE, grid_pool
 
 H, W = 64, 128
 
@@ -251,6 +251,44 @@ def test_ground_net_with_downsampled_input_gives_the_same_output_shapes(images):
 def test_ground_net_rejects_a_non_unit_normal_prior():
     with pytest.raises(ValueError, match="normal_prior"):
         GroundNet(normal_prior=(0.0, -2.0, 0.0))
+
+
+def test_grid_pool_averages_each_cell_and_keeps_left_and_right_apart():
+    # a 2 x 10 map: channel 0 is the column index, channel 1 the row index
+    cols = torch.arange(10.0).expand(2, 10)
+    features = torch.stack([cols, torch.tensor([[0.0], [1.0]]).expand(2, 10)])[None]  # (1, 2, 2, 10)
+    assert torch.equal(grid_pool(features, (1, 1)), features.mean(dim=(2, 3)))
+    # 10 columns in 4 cells: 3, 3, 2, 2 (tensor_split), cell-major: (channel 0, channel 1) of each cell in turn
+    expected = torch.tensor([[1.0, 0.5, 4.0, 0.5, 6.5, 0.5, 8.5, 0.5]])
+    assert torch.equal(grid_pool(features, (1, 4)), expected)
+    # a mirrored map gives the cells in the opposite order: the head can tell left from right
+    assert torch.equal(grid_pool(features, (1, 2)), torch.tensor([[2.0, 0.5, 7.0, 0.5]]))
+    assert torch.equal(grid_pool(features.flip(-1), (1, 2)), torch.tensor([[7.0, 0.5, 2.0, 0.5]]))
+    assert torch.equal(grid_pool(features, (2, 1)), torch.tensor([[4.5, 0.0, 4.5, 1.0]]))
+
+
+def test_ground_net_with_a_pooling_grid_starts_at_the_prior_and_its_head_sees_every_cell(images):
+    net = GroundNet(pool_grid=(1, 4))
+    assert net.head[0].in_features == 4 * net.encoder.num_ch_enc[-1]
+    out = net(images[0])
+    assert torch.equal(out["normal"], torch.tensor([[0.0, -1.0, 0.0]] * 2))
+    # every cell's block of the first layer gets a gradient once the last layer is off zero
+    with torch.no_grad():
+        net.head[-1].weight.normal_()
+    net(images[0])["normal"][:, 0].sum().backward()
+    grads = net.head[0].weight.grad.abs().view(256, 4, -1).sum(dim=(0, 2))
+    assert bool((grads > 0).all())
+
+
+@pytest.mark.parametrize("grid", [(0, 4), (1,), "14", (1.0, 4), (True, 2)])
+def test_ground_net_rejects_a_bad_pooling_grid(grid):
+    with pytest.raises(ValueError, match="pool_grid must be two positive integers"):
+        GroundNet(pool_grid=grid)
+
+
+def test_ground_net_rejects_a_grid_finer_than_its_feature_map(images):
+    with pytest.raises(ValueError, match=r"pool_grid \(4, 4\) has more cells than the encoder's 2x4 feature map for a 64x128 input"):
+        GroundNet(pool_grid=(4, 4))(images[0])
 
 
 def test_networks_accept_any_batch_size_smoke():

@@ -61,6 +61,18 @@ def test_ground_warmup_holds_the_ground_cnn_while_pose_and_depth_train(tiny_worl
     assert changed["ground_net"] is ground_changes
 
 
+def test_a_ground_cnn_pooling_grid_trains_and_comes_back_from_its_checkpoint(tiny_world, tmp_path):
+    from roadsfm.inference import load_model
+
+    overrides = tiny_overrides(tiny_world) + ["+trainer.max_steps=1", "model.ground_net.pool_grid=[1,2]"]
+    train(compose_config("train", overrides, tmp_path))
+    model, _ = load_model(tmp_path / "checkpoints" / "last.ckpt")
+    assert model.ground_net.pool_grid == (1, 2)
+    assert model.ground_net.head[0].in_features == 2 * model.ground_net.encoder.num_ch_enc[-1]
+    with torch.no_grad():
+        assert model.ground_net(torch.rand(1, 3, 64, 160))["normal"].shape == (1, 3)
+
+
 def test_last_checkpoint_holds_the_latest_weights_even_without_a_new_best(tiny_world, tmp_path):
     # monitoring `epoch` in min mode: the first epoch stays the best, so only last.ckpt follows training
     overrides = tiny_overrides(tiny_world) + [
@@ -136,6 +148,7 @@ def test_quickstart_experiment_builds_the_metric_start(tmp_path):
     assert model.ground_warmup_steps == 300 and model.loss_settings.xi == 0.1 and cfg.optim.optimizer.lr == 1e-4
     assert model.pose_net.decoder.scale.tolist() == pytest.approx([0.1] * 3 + [5.0] * 3)
     assert model.ground_net.residual_scale.tolist() == pytest.approx([0.005, 0.005, 0.5])
+    assert model.ground_net.pool_grid == (1, 4)  # the paper's global pooling is conf/model's default
     with torch.no_grad():
         depth = model.depth_net.disp_to_depth(model.depth_net(torch.rand(1, 3, 96, 320))[0])
     assert 5.0 < float(depth.median()) < 20.0

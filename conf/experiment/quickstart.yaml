@@ -15,6 +15,8 @@
 #     loss pulls the translation to metric scale, and its residual units favour the height
 #     (0.5 m a unit) over the angles (0.005 rad a unit), so that a scale mismatch between depth
 #     and translation is taken up by h_t (as the scale step intends) rather than by tilting the plane.
+#   - the Ground-CNN's head reads its features pooled over four cells side by side ([1, 4]) instead of the paper's
+#     global average, which keeps the pitch but not the roll (BENCHMARKS.md, issue 9 D).
 # Evaluate it with
 #   python evaluate.py ckpt_path=logs/train_quickstart/runs/<run>/checkpoints/last.ckpt   (the resolution comes from the checkpoint; training prints this command)
 defaults:
@@ -39,6 +41,7 @@ model:
     angle_scale: 0.005
     height_scale: 0.5
     learn_mounting: true   # the car's mounting as one (pitch, roll, height) parameter: E_v moves it up to lr rad a step
+    pool_grid: [1, 4]      # the head sees four side-by-side cells, not one global average: the left/right layout a per-frame roll needs
 trainer:
   precision: ${roadsfm.cpu_precision:}   # bf16-mixed with native bf16, else 32-true (roadsfm.hardware)
   max_epochs: 5

@@ -21,6 +21,7 @@ ground_net:
   height_prior: ${camera_height}
   angle_scale: 0.02    # rad of pitch / roll per unit of the head's output
   height_scale: 0.05   # m of camera height per unit
+  pool_grid: [1, 1]    # rows, cols of the average pooling before the head: [1, 1] is the paper's global pooling
   learn_mounting: false   # one learned (pitch, roll, height) offset shared by all frames: the car's mounting against the calibration
 frame_ids: ${data.frame_ids}
 camera_height: ${camera_height}

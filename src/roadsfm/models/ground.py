@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -20,8 +22,19 @@ HEIGHT_RESIDUAL_SCALE = 0.05
 HEAD_HIDDEN = 256
 
 
+def grid_pool(features: torch.Tensor, grid: tuple[int, int]) -> torch.Tensor:
+    """Mean of features (B, C, h, w) over each cell of a rows x cols grid -> (B, C * rows * cols); (1, 1) is
+    global average pooling. The cells split h and w as torch.tensor_split does (the first ones one larger
+    where they do not divide), fixed by the input's size, so the export traces it as plain slices."""
+    rows, cols = grid
+    if rows == cols == 1:
+        return features.mean(dim=(2, 3))
+    cells = [c.mean(dim=(2, 3)) for r in features.tensor_split(rows, dim=2) for c in r.tensor_split(cols, dim=3)]
+    return torch.cat(cells, dim=1)
+
+
 class GroundNet(nn.Module):
-    """Ground-CNN: ResNet -> global average pooling -> Linear-ReLU-Linear -> (dr, ds, dh).
+    """Ground-CNN: ResNet -> average pooling (global, or over a grid) -> Linear-ReLU-Linear -> (dr, ds, dh).
 
     The plane is N = R_x(dr) R_z(ds) N_bar, h = h_bar + dh (geometry.ground_plane_from_residuals),
     with N_bar, h_bar the fixed calibrated prior. The head's last layer starts at zero (weights
@@ -36,6 +49,11 @@ class GroundNet(nn.Module):
             a parameter in natural units (Adam moves it up to lr rad a step, 0.006 deg at 1e-4),
             where a constant through the head's last layer moves at most lr * angle_scale a step.
             It starts at zero, so the prior stays exact at initialisation.
+        pool_grid: (rows, cols) of the average pooling before the head. (1, 1) is the paper's global
+            pooling (METHOD.md). Global pooling keeps how much of the image is road or sky, which moves
+            with the pitch, but not where: a roll of half a degree tilts the horizon by a pixel or two
+            across the image and changes no pooled average much. Cells side by side (e.g. (1, 4)) keep
+            the left/right layout for the head (BENCHMARKS.md, issue 9 D).
 
     forward(image (B, 3, H, W) in [0, 1], per_frame_gradient=True) -> dict of float32 tensors:
         normal (B, 3) unit, in the camera frame; height (B,) metres;
@@ -54,6 +72,7 @@ class GroundNet(nn.Module):
         input_downsample: int = 1,
         weights_path: str | None = None,
         learn_mounting: bool = False,
+        pool_grid: Sequence[int] = (1, 1),
     ):
         super().__init__()
         prior = torch.as_tensor(normal_prior, dtype=torch.float32)
@@ -63,8 +82,12 @@ class GroundNet(nn.Module):
             raise ValueError(f"height_prior must be positive (metres above the road), got {height_prior}")
         if input_downsample < 1:
             raise ValueError(f"input_downsample must be a positive integer, got {input_downsample}")
+        grid = tuple(pool_grid) if isinstance(pool_grid, Sequence) and not isinstance(pool_grid, str) else ()
+        if len(grid) != 2 or not all(isinstance(n, int) and not isinstance(n, bool) and n >= 1 for n in grid):
+            raise ValueError(f"pool_grid must be two positive integers (rows, cols), got {pool_grid!r}")
+        self.pool_grid = grid
         self.encoder = ResnetEncoder(num_layers, pretrained, num_input_images=1, weights_path=weights_path)
-        channels = self.encoder.num_ch_enc[-1]
+        channels = self.encoder.num_ch_enc[-1] * grid[0] * grid[1]
         self.head = nn.Sequential(nn.Linear(channels, HEAD_HIDDEN), nn.ReLU(inplace=True), nn.Linear(HEAD_HIDDEN, 3))
         nn.init.zeros_(self.head[-1].weight)
         nn.init.zeros_(self.head[-1].bias)
@@ -81,7 +104,11 @@ class GroundNet(nn.Module):
         with torch.set_grad_enabled(per_frame_gradient and torch.is_grad_enabled()):
             if self.input_downsample > 1:
                 image = F.avg_pool2d(image, self.input_downsample)
-            pooled = self.encoder(image)[-1].mean(dim=(2, 3))
+            features = self.encoder(image)[-1]
+            if features.shape[2] < self.pool_grid[0] or features.shape[3] < self.pool_grid[1]:
+                raise ValueError(f"pool_grid {self.pool_grid} has more cells than the encoder's {features.shape[2]}x"
+                                 f"{features.shape[3]} feature map for a {image.shape[2]}x{image.shape[3]} input")
+            pooled = grid_pool(features, self.pool_grid)
             # float32 residuals: in bf16 the height 1.65 m would be resolved only to about 8 mm.
             residuals = self.head(pooled).float() * self.residual_scale
         if self.mounting is not None:
