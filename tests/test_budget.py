@@ -31,6 +31,7 @@ class TimedModel(L.LightningModule):
         self.layer = torch.nn.Linear(4, 1)
         self.clock, self.setup_s, self.step_s, self.val_batch_s = clock, setup_s, step_s, val_batch_s
         self.validations = 0  # full validations, the sanity check not counted
+        self.first_val_batch_extra_s = 0.0
 
     def setup(self, stage: str) -> None:  # where the synthetic world is generated
         self.clock.now += self.setup_s
@@ -40,7 +41,8 @@ class TimedModel(L.LightningModule):
         return self.layer(batch[0]).pow(2).mean()
 
     def validation_step(self, batch, batch_idx):
-        self.clock.now += self.val_batch_s
+        self.clock.now += self.val_batch_s + self.first_val_batch_extra_s
+        self.first_val_batch_extra_s = 0.0  # a one-off cost: the loader's workers starting, a compile
 
     def on_validation_epoch_end(self) -> None:
         if not self.trainer.sanity_checking:
@@ -50,13 +52,15 @@ class TimedModel(L.LightningModule):
         return torch.optim.SGD(self.parameters(), lr=0.01)
 
 
-def fit(tmp_path, total: float, setup_s: float = 50.0, step_s: float = 10.0, val_batch_s: float = 3.0):
+def fit(tmp_path, total: float, setup_s: float = 50.0, step_s: float = 10.0, val_batch_s: float = 3.0,
+        sanity_steps: int = 1, first_val_batch_extra_s: float = 0.0):
     """Epochs of 6 steps, a validation of 4 batches after each, a 1-batch sanity check; returns model, trainer, clock."""
     clock = FakeClock()
     timer = TimeBudget(total=total, margin_s=5.0, since="job", clock=clock)
     model = TimedModel(clock, setup_s, step_s, val_batch_s)
+    model.first_val_batch_extra_s = first_val_batch_extra_s
     data = DataLoader(TensorDataset(torch.randn(24, 4)), batch_size=4)
-    trainer = L.Trainer(max_epochs=100, limit_train_batches=6, limit_val_batches=4, num_sanity_val_steps=1,
+    trainer = L.Trainer(max_epochs=100, limit_train_batches=6, limit_val_batches=4, num_sanity_val_steps=sanity_steps,
                         callbacks=[timer], logger=False, enable_checkpointing=False, enable_progress_bar=False,
                         enable_model_summary=False, accelerator="cpu", default_root_dir=tmp_path)
     trainer.fit(model, train_dataloaders=data, val_dataloaders=data)
@@ -86,6 +90,20 @@ def test_before_any_validation_the_sanity_check_estimates_one(tmp_path):
     model, trainer, clock, timer = fit(tmp_path, total=100)
     assert trainer.global_step == 3 and model.validations == 1
     assert clock.now == pytest.approx(95.0) and clock.now <= 100 - 5
+
+
+def test_the_sanity_checks_first_batch_and_its_one_off_costs_are_left_out_of_the_estimate(tmp_path):
+    # setup 50 s, a 2-batch sanity check whose first batch costs 30 s more (to t = 86), steps of 10 s: with the
+    # estimate 4 x 3 s, after step 1 (t = 96) 34 s are left, enough for a step, a validation and the margin
+    # (27 s); after step 2 (t = 106) 24 s are not. Averaging the first batch in would make it 4 x 18 s and stop
+    # after step 1.
+    model, trainer, clock, timer = fit(tmp_path, total=130, sanity_steps=2, first_val_batch_extra_s=30.0)
+    assert trainer.global_step == 2 and model.validations == 1
+    assert "a validation 12 s" in timer.stop_reason
+    assert clock.now == pytest.approx(118.0)
+    # with a single sanity batch there is nothing else to go by: its whole time counts
+    model, trainer, clock, timer = fit(tmp_path, total=130, first_val_batch_extra_s=30.0)
+    assert trainer.global_step == 1 and "a validation 132 s" in timer.stop_reason
 
 
 def test_a_budget_spent_before_training_trains_one_step_and_says_so(tmp_path, caplog):

@@ -66,7 +66,8 @@ class TimeBudget(Callback):
     covers one more step, one more validation (with the checkpoint writes that follow it) and `margin_s` for the
     end-of-training checkpoint and teardown. The step time is the median of the last 20 steps; the validation's
     is the last one measured (from its start to the next training step), or, before the first, the sanity
-    check's per-batch time times the validation batches.
+    check's per-batch time times the validation batches. That per-batch time leaves out the sanity check's
+    first batch where it has more (trainer.num_sanity_val_steps >= 2): the first carries one-off costs.
 
     total: 'DD:HH:MM:SS' or seconds. since: "command" counts from the command's start where train.py marked
     it (mark_command_start) for the first budget built after the mark (a single run: imports and world
@@ -95,6 +96,7 @@ class TimeBudget(Callback):
         self._val_s: float | None = None
         self._sanity_per_batch: float | None = None
         self._batches = 0
+        self._batch_ends: list[float] = []
         self.stop_reason: str | None = None
 
     # --- the figures ---------------------------------------------------------------------------------
@@ -144,14 +146,17 @@ class TimeBudget(Callback):
     def on_validation_start(self, trainer, pl_module) -> None:
         self._val_start = self._clock()
         self._batches = 0
+        self._batch_ends = []
 
     def on_validation_batch_end(self, trainer, pl_module, outputs, batch, batch_idx, dataloader_idx=0) -> None:
         self._batches += 1
+        if trainer.sanity_checking:
+            self._batch_ends.append(self._clock())
 
     def on_validation_end(self, trainer, pl_module) -> None:
         if trainer.sanity_checking:  # its batch count is num_sanity_val_steps: keep the time a batch
             if self._batches and self._val_start is not None:
-                self._sanity_per_batch = (self._clock() - self._val_start) / self._batches
+                self._sanity_per_batch = _per_batch(self._val_start, self._batch_ends, self._clock())
             self._val_start = None
             return
         # Would one more step and another validation still fit? If not, this validation is the last.
@@ -174,6 +179,16 @@ class TimeBudget(Callback):
                                 f"{val:.0f} s, and {self.margin_s:.0f} s are kept for the end")
             log.info(self.stop_reason)
         trainer.should_stop = trainer.should_stop or stop
+
+
+def _per_batch(start: float, batch_ends: list[float], end: float) -> float:
+    """A validation batch's time from a sanity check that started at `start`, ended its batches at
+    `batch_ends` and ended at `end`: the median batch after the first where there are several, since the
+    first carries the one-off costs (the loader's workers starting, torch.compile of the photometric loss:
+    tens of seconds, 4x the quickstart's whole validation on the AVX-512 Xeon); the mean otherwise."""
+    if len(batch_ends) < 2:
+        return (end - start) / max(len(batch_ends), 1)
+    return statistics.median(b - a for a, b in zip(batch_ends, batch_ends[1:]))
 
 
 def _validation_batches(trainer) -> int:
