@@ -184,8 +184,9 @@ class TimeBudget(Callback):
 def _per_batch(start: float, batch_ends: list[float], end: float) -> float:
     """A validation batch's time from a sanity check that started at `start`, ended its batches at
     `batch_ends` and ended at `end`: the median batch after the first where there are several, since the
-    first carries the one-off costs (the loader's workers starting, torch.compile of the photometric loss:
-    tens of seconds, 4x the quickstart's whole validation on the AVX-512 Xeon); the mean otherwise."""
+    first carries the one-off costs (the loader's workers starting, the compiled photometric loss's first
+    call: 10.5 s against about 2.4 s for a later batch of the quickstart on the AVX-512 Xeon); the mean
+    otherwise."""
     if len(batch_ends) < 2:
         return (end - start) / max(len(batch_ends), 1)
     return statistics.median(b - a for a, b in zip(batch_ends, batch_ends[1:]))
