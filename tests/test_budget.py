@@ -54,7 +54,8 @@ class TimedModel(L.LightningModule):
 
 def fit(tmp_path, total: float, setup_s: float = 50.0, step_s: float = 10.0, val_batch_s: float = 3.0,
         sanity_steps: int = 1, first_val_batch_extra_s: float = 0.0):
-    """Epochs of 6 steps, a validation of 4 batches after each, a 1-batch sanity check; returns model, trainer, clock."""
+    """Epochs of 6 steps, a validation of 4 batches after each, a sanity check of `sanity_steps` batches (the first
+    costing `first_val_batch_extra_s` more); returns model, trainer, clock, budget."""
     clock = FakeClock()
     timer = TimeBudget(total=total, margin_s=5.0, since="job", clock=clock)
     model = TimedModel(clock, setup_s, step_s, val_batch_s)

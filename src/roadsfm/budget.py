@@ -95,8 +95,7 @@ class TimeBudget(Callback):
         self._val_start: float | None = None
         self._val_s: float | None = None
         self._sanity_per_batch: float | None = None
-        self._batches = 0
-        self._batch_ends: list[float] = []
+        self._batch_ends: list[float] = []  # when each batch of the sanity check ended
         self.stop_reason: str | None = None
 
     # --- the figures ---------------------------------------------------------------------------------
@@ -145,17 +144,15 @@ class TimeBudget(Callback):
 
     def on_validation_start(self, trainer, pl_module) -> None:
         self._val_start = self._clock()
-        self._batches = 0
         self._batch_ends = []
 
     def on_validation_batch_end(self, trainer, pl_module, outputs, batch, batch_idx, dataloader_idx=0) -> None:
-        self._batches += 1
         if trainer.sanity_checking:
             self._batch_ends.append(self._clock())
 
     def on_validation_end(self, trainer, pl_module) -> None:
         if trainer.sanity_checking:  # its batch count is num_sanity_val_steps: keep the time a batch
-            if self._batches and self._val_start is not None:
+            if self._batch_ends and self._val_start is not None:
                 self._sanity_per_batch = _per_batch(self._val_start, self._batch_ends, self._clock())
             self._val_start = None
             return
@@ -182,13 +179,13 @@ class TimeBudget(Callback):
 
 
 def _per_batch(start: float, batch_ends: list[float], end: float) -> float:
-    """A validation batch's time from a sanity check that started at `start`, ended its batches at
-    `batch_ends` and ended at `end`: the median batch after the first where there are several, since the
+    """A validation batch's time from a sanity check that started at `start`, ended its batches (one at
+    least) at `batch_ends` and ended at `end`: the median batch after the first where there are several, since the
     first carries the one-off costs (the loader's workers starting, the compiled photometric loss's first
     call: 10.5 s against about 2.4 s for a later batch of the quickstart on the AVX-512 Xeon); the mean
     otherwise."""
     if len(batch_ends) < 2:
-        return (end - start) / max(len(batch_ends), 1)
+        return (end - start) / len(batch_ends)
     return statistics.median(b - a for a, b in zip(batch_ends, batch_ends[1:]))
 
 
