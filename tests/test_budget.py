@@ -93,18 +93,26 @@ def test_before_any_validation_the_sanity_check_estimates_one(tmp_path):
     assert clock.now == pytest.approx(95.0) and clock.now <= 100 - 5
 
 
-def test_the_sanity_checks_first_batch_and_its_one_off_costs_are_left_out_of_the_estimate(tmp_path):
-    # setup 50 s, a 2-batch sanity check whose first batch costs 30 s more (to t = 86), steps of 10 s: with the
-    # estimate 4 x 3 s, after step 1 (t = 96) 34 s are left, enough for a step, a validation and the margin
-    # (27 s); after step 2 (t = 106) 24 s are not. Averaging the first batch in would make it 4 x 18 s and stop
-    # after step 1.
-    model, trainer, clock, timer = fit(tmp_path, total=130, sanity_steps=2, first_val_batch_extra_s=30.0)
-    assert trainer.global_step == 2 and model.validations == 1
-    assert "a validation 12 s" in timer.stop_reason
-    assert clock.now == pytest.approx(118.0)
-    # with a single sanity batch there is nothing else to go by: its whole time counts
+def test_the_sanity_checks_first_batch_and_its_one_off_costs_count_once_in_the_estimate(tmp_path):
+    # setup 50 s, a 2-batch sanity check whose first batch costs 30 s more (33 + 3 s, to t = 86), steps of 10 s:
+    # the estimate is the first batch once and the later batch's 3 s for each of the other 3: 42 s. After step 2
+    # (t = 106) 64 s are left, enough for a step, that validation and the margin (57 s); after step 3 (t = 116)
+    # 54 s are not. Counting the first batch's costs in every batch (4 x 18 s) would stop after step 1; leaving
+    # them out (4 x 3 s) would train on to the epoch's end.
+    model, trainer, clock, timer = fit(tmp_path, total=170, sanity_steps=2, first_val_batch_extra_s=30.0)
+    assert trainer.global_step == 3 and model.validations == 1
+    assert "stopping after step 3," in timer.stop_reason and "a validation 42 s" in timer.stop_reason
+    assert clock.now == pytest.approx(128.0)
+    # with a single sanity batch there is nothing else to go by: its whole time counts for every batch
     model, trainer, clock, timer = fit(tmp_path, total=130, first_val_batch_extra_s=30.0)
     assert trainer.global_step == 1 and "a validation 132 s" in timer.stop_reason
+
+
+def test_the_sanity_check_says_what_it_estimates(tmp_path, caplog):
+    with caplog.at_level(logging.INFO, logger="roadsfm.budget"):
+        fit(tmp_path, total=170, sanity_steps=2, first_val_batch_extra_s=30.0)
+    assert any("the sanity check puts a validation at 42 s (its first batch 33.0 s, then 3.0 s a batch)"
+               in r.getMessage() for r in caplog.records)
 
 
 def test_a_budget_spent_before_training_trains_one_step_and_says_so(tmp_path, caplog):

@@ -65,9 +65,10 @@ class TimeBudget(Callback):
     After each optimizer step, and after each validation, training goes on only if what is left of the budget
     covers one more step, one more validation (with the checkpoint writes that follow it) and `margin_s` for the
     end-of-training checkpoint and teardown. The step time is the median of the last 20 steps; the validation's
-    is the last one measured (from its start to the next training step), or, before the first, the sanity
-    check's per-batch time times the validation batches. That per-batch time leaves out the sanity check's
-    first batch where it has more (trainer.num_sanity_val_steps >= 2): the first carries one-off costs.
+    is the last one measured (from its start to the next training step), or, before the first, an estimate from
+    the sanity check: its first batch once, with the one-off costs it carries, and its later batches' median
+    time for each further validation batch (trainer.num_sanity_val_steps >= 2; with one sanity batch, that
+    batch's time for every batch).
 
     total: 'DD:HH:MM:SS' or seconds. since: "command" counts from the command's start where train.py marked
     it (mark_command_start) for the first budget built after the mark (a single run: imports and world
@@ -94,7 +95,7 @@ class TimeBudget(Callback):
         self._last_step_end: float | None = None
         self._val_start: float | None = None
         self._val_s: float | None = None
-        self._sanity_per_batch: float | None = None
+        self._sanity_estimate: tuple[float, float] | None = None  # (first batch, each later batch) of the sanity check
         self._batch_ends: list[float] = []  # when each batch of the sanity check ended
         self.stop_reason: str | None = None
 
@@ -111,10 +112,11 @@ class TimeBudget(Callback):
             return 0.0
         if self._val_s is not None:
             return self._val_s
-        per_batch = self._sanity_per_batch
-        if per_batch is None:
-            per_batch = VALIDATION_BATCH_PER_STEP * (self.step_seconds() or 0.0)
-        return per_batch * _validation_batches(trainer)
+        batches = _validation_batches(trainer)
+        if self._sanity_estimate is None:
+            return VALIDATION_BATCH_PER_STEP * (self.step_seconds() or 0.0) * batches
+        first, later = self._sanity_estimate
+        return first + later * (batches - 1) if batches else 0.0
 
     def time_remaining(self, trainer=None) -> float:
         """Training time left: the budget less the elapsed time, one validation and the margin."""
@@ -153,7 +155,9 @@ class TimeBudget(Callback):
     def on_validation_end(self, trainer, pl_module) -> None:
         if trainer.sanity_checking:  # its batch count is num_sanity_val_steps: keep the time a batch
             if self._batch_ends and self._val_start is not None:
-                self._sanity_per_batch = _per_batch(self._val_start, self._batch_ends, self._clock())
+                self._sanity_estimate = _sanity_batches(self._val_start, self._batch_ends, self._clock())
+                log.info("time budget: the sanity check puts a validation at %.0f s (its first batch %.1f s, "
+                         "then %.1f s a batch)", self.validation_seconds(trainer), *self._sanity_estimate)
             self._val_start = None
             return
         # Would one more step and another validation still fit? If not, this validation is the last.
@@ -178,15 +182,20 @@ class TimeBudget(Callback):
         trainer.should_stop = trainer.should_stop or stop
 
 
-def _per_batch(start: float, batch_ends: list[float], end: float) -> float:
-    """A validation batch's time from a sanity check that started at `start`, ended its batches (one at
-    least) at `batch_ends` and ended at `end`: the median batch after the first where there are several, since the
-    first carries the one-off costs (the loader's workers starting, the compiled photometric loss's first
-    call: 10.5 s against about 2.4 s for a later batch of the quickstart on the AVX-512 Xeon); the mean
-    otherwise."""
+def _sanity_batches(start: float, batch_ends: list[float], end: float) -> tuple[float, float]:
+    """(first batch, each later batch) in seconds from a sanity check that started at `start`, ended its
+    batches (one at least) at `batch_ends` and ended at `end`.
+
+    The first batch carries one-off costs (the loader's workers starting, the compiled photometric loss's
+    first call, the validation panels: 10.5 s against about 2.4 s for a later batch of the quickstart on the
+    AVX-512 Xeon), and a real validation pays some of them again (its panels, its metrics at the end), so it
+    counts once; a later batch is the median of the batches after the first. With one batch, it is both
+    (the whole sanity check, its end included)."""
     if len(batch_ends) < 2:
-        return (end - start) / len(batch_ends)
-    return statistics.median(b - a for a, b in zip(batch_ends, batch_ends[1:]))
+        whole = (end - start) / len(batch_ends)
+        return whole, whole
+    later = statistics.median(b - a for a, b in zip(batch_ends, batch_ends[1:]))
+    return batch_ends[0] - start + (end - batch_ends[-1]), later
 
 
 def _validation_batches(trainer) -> int:
