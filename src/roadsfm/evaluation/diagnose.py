@@ -8,6 +8,8 @@ mixes of the two (one error at a time). `... trajectory POSES.txt ...` prints th
 KITTI-format trajectories (KITTI's GT or a synthetic world's), the spread a Ground-CNN has to track.
 `... homography CKPT [overrides]` splits a checkpoint's road homography error on evaluate.py's synthetic
 test sequences into its plane, rotation and translation parts (homography_error_budget).
+`... readout CKPT --fit WORLD --test WORLD [WORLD ...]` asks how well the Ground-CNN's pooled features carry
+each frame's true pitch and roll on new roads (evaluation/readout.py).
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from ..atomic import atomic_write_text
 from ..geometry import TILTS, plane_homography, tilt_normals
 from ..geometry.pose import relative_transform
 from ..losses import homography_loss, road_depth_loss
+from . import readout
 from .ground import ground_normal_errors, normal_angle_deg, normal_tilts_deg
 from .homography import dense_homography_error
 from .odometry import read_pose_file, trajectory_distances
@@ -440,7 +443,8 @@ def main(argv: list[str] | None = None) -> int:
     """`python -m roadsfm.evaluation.diagnose plane CKPT [--batches N] [overrides]`,
     `python -m roadsfm.evaluation.diagnose trajectory POSES.txt [...]` or
     `python -m roadsfm.evaluation.diagnose world [WORLD_DIR | --preset P --seed S]` or
-    `python -m roadsfm.evaluation.diagnose homography CKPT [evaluate.py overrides]`."""
+    `python -m roadsfm.evaluation.diagnose homography CKPT [evaluate.py overrides]` or
+    `python -m roadsfm.evaluation.diagnose readout CKPT --fit WORLD --test WORLD [WORLD ...]`."""
     import argparse
 
     parser = argparse.ArgumentParser(prog="python -m roadsfm.evaluation.diagnose", description=__doc__,
@@ -473,6 +477,17 @@ def main(argv: list[str] | None = None) -> int:
     h.add_argument("ckpt", help="a checkpoint written by train.py")
     h.add_argument("overrides", nargs="*", help="evaluate.py overrides for the data, e.g. data.root=data/heldout/seed3917")
     h.add_argument("--out", type=Path, help="also write the result as JSON here")
+    r = sub.add_parser("readout", help="how well the Ground-CNN's pooled features carry the true pitch and roll on new roads")
+    r.add_argument("ckpt", help="a checkpoint written by train.py")
+    r.add_argument("--fit", required=True, type=Path, help="a synthetic world (data.root) whose test sequences the readout is fitted on")
+    r.add_argument("--test", required=True, nargs="+", type=Path, help="the worlds it is tested on (new roads)")
+    r.add_argument("--grids", nargs="+", default=[f"{a}x{b}" for a, b in readout.DEFAULT_GRIDS],
+                   help="pooling grids ROWSxCOLS to read the features through (default 1x1 1x4)")
+    r.add_argument("--ridge", type=float, nargs="+", default=list(readout.DEFAULT_RIDGE),
+                   help="ridge weights tried, times the fit frames (chosen by leave-one-out error on the fit world)")
+    r.add_argument("--max-frames", type=int, default=None, help="cap on the frames of each sequence")
+    r.add_argument("--batch-size", type=int, default=8)
+    r.add_argument("--out", type=Path, help="also write the result as JSON here")
     w = sub.add_parser("world", help="the GT road planes of a synthetic world against the calibrated prior")
     w.add_argument("world_dir", nargs="?", type=Path, help="a written world (reads its planes_2.txt files)")
     w.add_argument("--preset", default=None, help="instead: a preset's trajectories, not rendered (default: default)")
@@ -499,6 +514,9 @@ def main(argv: list[str] | None = None) -> int:
     elif args.command == "homography":
         result = _run_homography(args, parser)
         print(_format_budget(result))
+    elif args.command == "readout":
+        result = _run_readout(args, parser)
+        print(readout.format_readout(result))
     elif args.command == "plane":
         if args.batches < 1:
             parser.error(f"--batches must be at least 1, got {args.batches}")
@@ -601,6 +619,70 @@ def _run_homography(args, parser) -> dict:
             torch.from_numpy(np.asarray(gt_planes[targets], dtype=np.float64)), torch.from_numpy(data.native_K(seq)),
             list(masks.values()))
     return result
+
+
+def _run_readout(args, parser) -> dict:
+    """readout.tilt_readout of a checkpoint's Ground-CNN: fitted on the test sequences of args.fit, tested on
+    those of each of args.test, at the checkpoint's resolution."""
+    from torch.utils.data import DataLoader
+
+    from ..inference import load_model
+    from . import runner
+
+    if not Path(args.ckpt).is_file():
+        parser.error(f"checkpoint {args.ckpt} does not exist")
+    try:
+        grids = [readout.parse_grid(g) for g in args.grids]
+    except ValueError as err:
+        parser.error(f"--grids: {err}")
+    if args.max_frames is not None and args.max_frames < 3:
+        parser.error(f"--max-frames must be at least 3, got {args.max_frames}")
+    for root in [args.fit, *args.test]:
+        if not root.is_dir():
+            parser.error(f"world {root} does not exist (a folder written by python -m roadsfm.data.synthetic)")
+    model, spec = load_model(args.ckpt)
+    if model.ground_net is None:
+        parser.error(f"{args.ckpt} has no Ground-CNN to read out")
+    if spec.size is None:
+        parser.error(f"{args.ckpt} does not record its working resolution")
+
+    def world_set(root: Path):
+        data = _evaluation_data(root, spec, args.max_frames)
+        features, tilts = [], []
+        for seq in data.sequences:
+            planes = data.gt_planes(seq)
+            if planes is None:
+                parser.error(f"{root}: sequence {seq} has no GT planes (the readout needs a synthetic world)")
+            targets = data.frames(seq)[1:]
+            loader = DataLoader(runner.sequence_dataset(data.layout, seq, targets, spec.size),
+                                batch_size=args.batch_size, shuffle=False, num_workers=0)
+            features.append(readout.pooled_features(model.ground_net, (b["image"][:, 0] for b in loader), grids))
+            tilts.append(readout.tilt_targets(np.asarray(planes, dtype=np.float64)[targets, :3]))
+        return {g: np.concatenate([f[g] for f in features]) for g in grids}, np.concatenate(tilts)
+
+    fit = world_set(args.fit)
+    tests = {str(root): world_set(root) for root in args.test}
+    try:
+        return readout.tilt_readout(fit, tests, args.ridge)
+    except ValueError as err:
+        parser.error(str(err))
+
+
+def _evaluation_data(root: Path, spec, max_frames: int | None):
+    """evaluate.py's data (runner.EvaluationData) of the world at root, read at the checkpoint's resolution."""
+    import hydra
+    from hydra import compose, initialize_config_dir
+
+    from ..config import CONFIG_DIR, register_resolvers
+    from . import runner
+
+    register_resolvers()
+    overrides = [f"data.root={root}", f"data.height={spec.height}", f"data.width={spec.width}", "data.num_workers=0"]
+    if max_frames is not None:
+        overrides.append(f"max_frames={max_frames}")
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+        cfg = compose("eval", overrides=overrides)
+    return runner.EvaluationData(hydra.utils.instantiate(cfg.data), cfg)
 
 
 def _format_budget(result: dict) -> str:

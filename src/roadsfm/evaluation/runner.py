@@ -109,7 +109,8 @@ class SequencePrediction:
     depth_examples: list = field(default_factory=list)
 
 
-def _sequence_dataset(layout, seq: str, frames: list[int], size, load_depth: bool) -> FrameTupleDataset:
+def sequence_dataset(layout, seq: str, frames: list[int], size) -> FrameTupleDataset:
+    """The pairs (t, t-1) of `frames` (t >= 1) of one sequence at size (H, W), in order, unaugmented."""
     entries = [SplitEntry(folder=seq, frame=f, side="l") for f in frames]
     return FrameTupleDataset(
         layout, entries, size[0], size[1], frame_ids=(0, -1), train=False, load_depth=False,
@@ -120,7 +121,7 @@ def _sequence_dataset(layout, seq: str, frames: list[int], size, load_depth: boo
 def predict_sequence(predictor: Predictor, layout, seq: str, frames: list[int], batch_size: int,
                      gt_depth_fn=None, keep_examples: int = 3, progress: bool = True) -> SequencePrediction:
     """Run the predictor over consecutive pairs (t-1, t) of `frames` (t >= 1) and score depth on the fly."""
-    dataset = _sequence_dataset(layout, seq, frames, predictor.size, load_depth=False)
+    dataset = sequence_dataset(layout, seq, frames, predictor.size)
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=0)
     # H_{t->t-1} between native pixels straight from the native K (the working K is its resized copy)
     K_native = torch.as_tensor(layout.intrinsics(seq, "l"), dtype=torch.float64, device=predictor.device)

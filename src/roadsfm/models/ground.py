@@ -102,9 +102,7 @@ class GroundNet(nn.Module):
         if image.dim() != 4 or image.shape[1] != 3:
             raise ValueError(f"image must have shape (B, 3, H, W), got {tuple(image.shape)}")
         with torch.set_grad_enabled(per_frame_gradient and torch.is_grad_enabled()):
-            if self.input_downsample > 1:
-                image = F.avg_pool2d(image, self.input_downsample)
-            features = self.encoder(image)[-1]
+            features = self.features(image)
             if features.shape[2] < self.pool_grid[0] or features.shape[3] < self.pool_grid[1]:
                 raise ValueError(f"pool_grid {self.pool_grid} has more cells than the encoder's {features.shape[2]}x"
                                  f"{features.shape[3]} feature map for a {image.shape[2]}x{image.shape[3]} input")
@@ -114,6 +112,13 @@ class GroundNet(nn.Module):
         if self.mounting is not None:
             residuals = residuals + self.mounting
         return self.plane(residuals)
+
+    def features(self, image: torch.Tensor) -> torch.Tensor:
+        """The encoder's deepest feature map (B, C, H/32, W/32) of image (B, 3, H, W) in [0, 1], before the
+        pooling: what the head reads (evaluation/readout.py asks what it holds)."""
+        if self.input_downsample > 1:
+            image = F.avg_pool2d(image, self.input_downsample)
+        return self.encoder(image)[-1]
 
     def plane(self, residuals: torch.Tensor) -> dict[str, torch.Tensor]:
         """The forward's outputs for residuals (B, 3) (dr rad, ds rad, dh m, the mounting included): the
