@@ -188,9 +188,10 @@ def _sanity_batches(start: float, batch_ends: list[float], end: float) -> tuple[
 
     The first batch carries one-off costs (the loader's workers starting, the compiled photometric loss's
     first call, the validation panels: 10.5 s against about 2.4 s for a later batch of the quickstart on the
-    AVX-512 Xeon), and a real validation pays some of them again (its panels, its metrics at the end), so it
-    counts once; a later batch is the median of the batches after the first. With one batch, it is both
-    (the whole sanity check, its end included)."""
+    AVX-512 Xeon). It counts once, with the time after the last batch: leaving it out underestimated a real
+    validation (44 s against 64 s on a 2-core AMD EPYC), counting it in every batch overestimated one 4x.
+    A later batch is the median of the batches after the first. With one batch, it is both (the whole
+    sanity check, its end included)."""
     if len(batch_ends) < 2:
         whole = (end - start) / len(batch_ends)
         return whole, whole

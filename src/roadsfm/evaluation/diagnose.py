@@ -587,16 +587,12 @@ def _run_homography(args, parser) -> dict:
     """homography_error_budget over each test sequence of evaluate.py's data, on the pairs evaluate.py scores
     against the exact H (runner.dense_homography_targets)."""
     import hydra
-    from hydra import compose, initialize_config_dir
 
-    from ..config import CONFIG_DIR, register_resolvers
     from . import runner
 
     if not Path(args.ckpt).is_file():
         parser.error(f"checkpoint {args.ckpt} does not exist")
-    register_resolvers()
-    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
-        cfg = compose("eval", overrides=[f"ckpt_path={args.ckpt}", *args.overrides])
+    cfg = _compose_eval([f"ckpt_path={args.ckpt}", *args.overrides])
     predictor = runner.load_predictor(cfg, args.ckpt, runner.override_keys(args.overrides))
     data = runner.EvaluationData(hydra.utils.instantiate(cfg.data), cfg)
     result = {}
@@ -671,18 +667,25 @@ def _run_readout(args, parser) -> dict:
 def _evaluation_data(root: Path, spec, max_frames: int | None):
     """evaluate.py's data (runner.EvaluationData) of the world at root, read at the checkpoint's resolution."""
     import hydra
-    from hydra import compose, initialize_config_dir
 
-    from ..config import CONFIG_DIR, register_resolvers
     from . import runner
 
-    register_resolvers()
     overrides = [f"data.root={root}", f"data.height={spec.height}", f"data.width={spec.width}", "data.num_workers=0"]
     if max_frames is not None:
         overrides.append(f"max_frames={max_frames}")
-    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
-        cfg = compose("eval", overrides=overrides)
+    cfg = _compose_eval(overrides)
     return runner.EvaluationData(hydra.utils.instantiate(cfg.data), cfg)
+
+
+def _compose_eval(overrides: Sequence[str]):
+    """evaluate.py's config (conf/eval.yaml) under `overrides`."""
+    from hydra import compose, initialize_config_dir
+
+    from ..config import CONFIG_DIR, register_resolvers
+
+    register_resolvers()
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+        return compose("eval", overrides=list(overrides))
 
 
 def _format_budget(result: dict) -> str:
