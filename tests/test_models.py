@@ -243,6 +243,36 @@ def test_ground_net_under_bf16_autocast_returns_float32_plane(images):
     assert torch.equal(out["height"], torch.full((2,), 1.65))
 
 
+def _encoder_statistics(net: GroundNet) -> list[torch.Tensor]:
+    return [m.running_mean.clone() for m in net.encoder.modules() if isinstance(m, torch.nn.BatchNorm2d)]
+
+
+def test_a_held_ground_net_at_its_zero_start_skips_its_encoder_and_returns_the_same_plane(images):
+    torch.manual_seed(0)
+    net = GroundNet(learn_mounting=True).train()
+    with torch.no_grad():
+        net.mounting.copy_(torch.tensor([0.01, -0.02, 0.03]))
+    full = net(images[0])  # with gradient: the encoder runs (and its BatchNorm statistics move)
+    before = _encoder_statistics(net)
+    held = net(images[0], per_frame_gradient=False)
+    for key in ("normal", "height", "residuals"):
+        assert torch.equal(held[key], full[key]), key
+    assert all(torch.equal(a, b) for a, b in zip(before, _encoder_statistics(net)))  # the encoder did not run
+    held["normal"][:, 1].sum().backward()
+    assert net.mounting.grad is not None and net.mounting.grad.abs().sum() > 0  # the mounting still trains
+    # once the head has moved off zero, a held forward runs the encoder again
+    with torch.no_grad():
+        net.head[-1].bias[0] = 1e-3
+        after_move = net(images[0], per_frame_gradient=False)
+    assert not all(torch.equal(a, b) for a, b in zip(before, _encoder_statistics(net)))
+    assert after_move["residuals"][:, 0].tolist() == pytest.approx([0.01 + 1e-3 * ANGLE_RESIDUAL_SCALE] * 2)
+    # evaluation mode always runs the whole network (what the export traces)
+    net.eval()
+    with torch.no_grad():
+        net.head[-1].bias.zero_()
+        assert torch.equal(net(images[0])["normal"], full["normal"])
+
+
 def test_ground_net_with_downsampled_input_gives_the_same_output_shapes(images):
     out = GroundNet(input_downsample=2)(images[0])
     assert out["normal"].shape == (2, 3) and out["height"].shape == (2,)

@@ -164,6 +164,34 @@ def test_in_the_warmup_e_v_trains_the_mounting_alone(tiny_world, tmp_path):
     assert all(p.grad is None or not p.grad.any() for p in others)  # the per-frame residuals are held
 
 
+@pytest.mark.parametrize("extra", [["model.ground_net.learn_mounting=true"], ["loss.vertical=0"]])
+def test_skipping_the_held_encoder_changes_no_loss_and_no_gradient(tiny_world, tmp_path, extra, monkeypatch):
+    """In the warm-up the Ground-CNN's zero head makes its encoder's output irrelevant; not running it (GroundNet's
+    skip) gives the same losses and gradients, to the bit, as running it."""
+    from roadsfm.models import GroundNet
+
+    batch = make_batch(2, 64, 160)
+    batch["road_mask"][:, :, 40:] = 1.0
+    batch["vertical_normal"] = torch.tensor([[0.02, -1.0, 0.01]] * 2)
+    batch["vertical_valid"] = torch.tensor([True, True])
+    results = []
+    for skip in (True, False):
+        torch.manual_seed(0)
+        model = _warm_model(tiny_world, tmp_path / str(skip), extra)
+        if not skip:
+            monkeypatch.setattr(GroundNet, "_head_is_zero", lambda self: False)
+        terms = model.compute_losses(batch, model(batch["image"]))
+        terms["total"].backward()
+        grads = {n: p.grad.clone() for n, p in model.named_parameters() if p.grad is not None}
+        results.append(({k: v.detach() for k, v in terms.items()}, grads))
+        monkeypatch.undo()
+    (terms_skip, grads_skip), (terms_full, grads_full) = results
+    assert terms_skip.keys() == terms_full.keys()
+    assert all(torch.equal(terms_skip[k], terms_full[k]) for k in terms_full)
+    assert grads_skip.keys() == grads_full.keys() and len(grads_full) > 0
+    assert all(torch.equal(grads_skip[n], grads_full[n]) for n in grads_full)
+
+
 @pytest.mark.parametrize("extra", [["loss.vertical=0", "model.ground_net.learn_mounting=true"], []])
 def test_without_e_v_or_a_mounting_the_warmup_holds_the_ground_cnn(tiny_world, tmp_path, extra):
     model = _warm_model(tiny_world, tmp_path, extra)

@@ -59,6 +59,9 @@ class GroundNet(nn.Module):
         normal (B, 3) unit, in the camera frame; height (B,) metres;
         residuals (B, 3) (dr rad, ds rad, dh m), the mounting included.
         per_frame_gradient=False runs the encoder and head without gradient: only the mounting trains.
+        In training mode without that gradient, a head whose last layer is still all zero (held since
+        initialisation) gives zero residuals for any image, and the encoder is skipped: the same outputs
+        for a float32 quickstart step 7 % shorter on an AVX2 CPU (BENCHMARKS.md, issue 10).
     """
 
     def __init__(
@@ -101,6 +104,11 @@ class GroundNet(nn.Module):
     def forward(self, image: torch.Tensor, per_frame_gradient: bool = True) -> dict[str, torch.Tensor]:
         if image.dim() != 4 or image.shape[1] != 3:
             raise ValueError(f"image must have shape (B, 3, H, W), got {tuple(image.shape)}")
+        if self.training and not (per_frame_gradient and torch.is_grad_enabled()) and self._head_is_zero():
+            # A held head at its zero start (the warm-up): the per-frame residuals are zero whatever the
+            # features, so the encoder is not run. Its BatchNorm statistics start moving when the head does.
+            residuals = torch.zeros(image.shape[0], 3, device=image.device)
+            return self.plane(residuals + self.mounting if self.mounting is not None else residuals)
         with torch.set_grad_enabled(per_frame_gradient and torch.is_grad_enabled()):
             features = self.features(image)
             if features.shape[2] < self.pool_grid[0] or features.shape[3] < self.pool_grid[1]:
@@ -112,6 +120,10 @@ class GroundNet(nn.Module):
         if self.mounting is not None:
             residuals = residuals + self.mounting
         return self.plane(residuals)
+
+    def _head_is_zero(self) -> bool:
+        last = self.head[-1]
+        return not (bool(last.weight.any()) or bool(last.bias.any()))
 
     def features(self, image: torch.Tensor) -> torch.Tensor:
         """The encoder's deepest feature map (B, C, H/32, W/32) of image (B, 3, H, W) in [0, 1], before the
