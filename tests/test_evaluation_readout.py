@@ -134,3 +134,7 @@ def test_readout_command_names_a_missing_world_and_a_bad_grid(tiny_world, traine
     with pytest.raises(SystemExit):
         main(["readout", str(trained_checkpoint), "--fit", str(tiny_world), "--test", str(tiny_world), "--grids", "1x"])
     assert "--grids" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # finer than the checkpoint's feature map: an argument error, not a traceback
+        main(["readout", str(trained_checkpoint), "--fit", str(tiny_world), "--test", str(tiny_world), "--grids", "1x1", "8x8"])
+    err = capsys.readouterr().err
+    assert "--grids: pooling grid 8x8 has more cells than the" in err and "Traceback" not in err

@@ -652,7 +652,10 @@ def _run_readout(args, parser) -> dict:
             targets = data.frames(seq)[1:]
             loader = DataLoader(runner.sequence_dataset(data.layout, seq, targets, spec.size),
                                 batch_size=args.batch_size, shuffle=False, num_workers=0)
-            features.append(readout.pooled_features(model.ground_net, (b["image"][:, 0] for b in loader), grids))
+            try:
+                features.append(readout.pooled_features(model.ground_net, (b["image"][:, 0] for b in loader), grids))
+            except ValueError as err:  # a grid finer than the feature map at the checkpoint's resolution
+                parser.error(f"--grids: {err}")
             tilts.append(readout.tilt_targets(np.asarray(planes, dtype=np.float64)[targets, :3]))
         return {g: np.concatenate([f[g] for f in features]) for g in grids}, np.concatenate(tilts)
 
