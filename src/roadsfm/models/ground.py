@@ -60,8 +60,8 @@ class GroundNet(nn.Module):
         residuals (B, 3) (dr rad, ds rad, dh m), the mounting included.
         per_frame_gradient=False runs the encoder and head without gradient: only the mounting trains.
         In training mode without that gradient, a head whose last layer is still all zero (held since
-        initialisation) gives zero residuals for any image, and the encoder is skipped: the same outputs
-        for a float32 quickstart step 7 % shorter on an AVX2 CPU (BENCHMARKS.md, issue 10).
+        initialisation) gives zero residuals for any image, and the encoder is skipped: the same outputs,
+        and a float32 quickstart step 7 % shorter on an AVX2 CPU (BENCHMARKS.md, issue 10).
     """
 
     def __init__(
@@ -107,7 +107,7 @@ class GroundNet(nn.Module):
         if self.training and not (per_frame_gradient and torch.is_grad_enabled()) and self._head_is_zero():
             # A held head at its zero start (the warm-up): the per-frame residuals are zero whatever the
             # features, so the encoder is not run. Its BatchNorm statistics start moving when the head does.
-            residuals = torch.zeros(image.shape[0], 3, device=image.device)
+            residuals = self.residual_scale.new_zeros((image.shape[0], 3))  # float32, on the network's device
             return self.plane(residuals + self.mounting if self.mounting is not None else residuals)
         with torch.set_grad_enabled(per_frame_gradient and torch.is_grad_enabled()):
             features = self.features(image)
