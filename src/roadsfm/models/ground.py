@@ -104,19 +104,21 @@ class GroundNet(nn.Module):
     def forward(self, image: torch.Tensor, per_frame_gradient: bool = True) -> dict[str, torch.Tensor]:
         if image.dim() != 4 or image.shape[1] != 3:
             raise ValueError(f"image must have shape (B, 3, H, W), got {tuple(image.shape)}")
-        if self.training and not (per_frame_gradient and torch.is_grad_enabled()) and self._head_is_zero():
+        gradient = per_frame_gradient and torch.is_grad_enabled()
+        if self.training and not gradient and self._head_is_zero():
             # A held head at its zero start (the warm-up): the per-frame residuals are zero whatever the
             # features, so the encoder is not run. Its BatchNorm statistics start moving when the head does.
             residuals = self.residual_scale.new_zeros((image.shape[0], 3))  # float32, on the network's device
-            return self.plane(residuals + self.mounting if self.mounting is not None else residuals)
-        with torch.set_grad_enabled(per_frame_gradient and torch.is_grad_enabled()):
-            features = self.features(image)
-            if features.shape[2] < self.pool_grid[0] or features.shape[3] < self.pool_grid[1]:
-                raise ValueError(f"pool_grid {self.pool_grid} has more cells than the encoder's {features.shape[2]}x"
-                                 f"{features.shape[3]} feature map for a {image.shape[2]}x{image.shape[3]} input")
-            pooled = grid_pool(features, self.pool_grid)
-            # float32 residuals: in bf16 the height 1.65 m would be resolved only to about 8 mm.
-            residuals = self.head(pooled).float() * self.residual_scale
+        else:
+            with torch.set_grad_enabled(gradient):
+                features = self.features(image)
+                if features.shape[2] < self.pool_grid[0] or features.shape[3] < self.pool_grid[1]:
+                    raise ValueError(f"pool_grid {self.pool_grid} has more cells than the encoder's "
+                                     f"{features.shape[2]}x{features.shape[3]} feature map for a "
+                                     f"{image.shape[2]}x{image.shape[3]} input")
+                pooled = grid_pool(features, self.pool_grid)
+                # float32 residuals: in bf16 the height 1.65 m would be resolved only to about 8 mm.
+                residuals = self.head(pooled).float() * self.residual_scale
         if self.mounting is not None:
             residuals = residuals + self.mounting
         return self.plane(residuals)
