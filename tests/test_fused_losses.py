@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import pytest
 import torch
-import torch.nn.functional as F
 
 from roadsfm.bench import build_module, make_batch
 from roadsfm.geometry import invert_intrinsics, kitti_like_intrinsics, pose_vec_to_transform, warp_by_depth, warp_by_depths
@@ -83,23 +82,6 @@ def test_min_reprojection_losses_equal_reprojection_loss_depth_by_depth():
     assert abs(float(without_mask[0]) - float(plain)) / float(plain) < RELATIVE_TOLERANCE
 
 
-def smooth_batch(batch_size: int, height: int, width: int) -> dict:
-    """`bench.make_batch` with smooth images (bicubic upsampled coarse noise) instead of pixel noise.
-
-    A bilinear sample's gradient jumps where the sample crosses a pixel boundary, by about the image's
-    second difference; on pixel noise that jump is as large as the gradient itself, and float rounding
-    decides which side a few samples fall on in each path. On smooth images the jump is small, so
-    the gradients of the two paths can be held to the stated tolerance.
-    """
-    batch = make_batch(batch_size, height, width)
-    g = torch.Generator().manual_seed(1)
-    coarse = torch.rand(batch_size * 3, 3, height // 8, width // 8, generator=g)
-    smooth = F.interpolate(coarse, size=(height, width), mode="bicubic", align_corners=False).clamp(0, 1)
-    batch["image"] = smooth.view(batch_size, 3, 3, height, width)
-    batch["image_aug"] = batch["image"].clone()
-    return batch
-
-
 def _losses_and_gradients(model, batch, fused: bool):
     model.fused_photometric = fused
     model.zero_grad(set_to_none=True)
@@ -138,7 +120,7 @@ def _norm_relative(a: torch.Tensor, b: torch.Tensor) -> float:
 def test_fused_and_plain_paths_give_the_same_losses_and_gradients_in_float32():
     torch.manual_seed(0)
     model, _ = build_module(["model.compile_photometric=false"])
-    batch = smooth_batch(2, 64, 96)
+    batch = make_batch(2, 64, 96, smooth=True)
     plain_terms, plain_grads = _losses_and_gradients(model, batch, fused=False)
     fused_terms, fused_grads = _losses_and_gradients(model, batch, fused=True)
     for name, value in plain_terms.items():

@@ -316,9 +316,21 @@ def test_ground_net_rejects_a_bad_pooling_grid(grid):
         GroundNet(pool_grid=grid)
 
 
-def test_ground_net_rejects_a_grid_finer_than_its_feature_map(images):
+@pytest.mark.parametrize("held", [False, True])
+def test_ground_net_rejects_a_grid_finer_than_its_feature_map(images, held):
+    # held: a warm-up forward at the zero start, which skips the encoder, refuses it as well
+    net = GroundNet(pool_grid=(4, 4)).train()
     with pytest.raises(ValueError, match=r"pool_grid \(4, 4\) has more cells than the encoder's 2x4 feature map for a 64x128 input"):
-        GroundNet(pool_grid=(4, 4))(images[0])
+        net(images[0], per_frame_gradient=not held)
+
+
+@pytest.mark.parametrize("downsample", [1, 2, 3])
+@pytest.mark.parametrize("size", [(64, 128), (96, 320), (33, 65), (31, 100), (192, 640)])
+def test_ground_net_feature_size_is_the_encoders_output_size(size, downsample):
+    net = GroundNet(input_downsample=downsample).eval()
+    with torch.no_grad():
+        features = net.features(torch.rand(1, 3, *size))
+    assert net.feature_size(*size) == tuple(features.shape[2:])
 
 
 def test_networks_accept_any_batch_size_smoke():

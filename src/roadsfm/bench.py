@@ -16,6 +16,7 @@ import time
 from contextlib import nullcontext
 
 import torch
+import torch.nn.functional as F
 from hydra import compose, initialize_config_dir
 
 from roadsfm.config import CONFIG_DIR, register_resolvers
@@ -24,10 +25,24 @@ from roadsfm.hardware import cpu_has_native_bf16, resolve_channels_last
 from roadsfm.losses import min_reprojection_losses
 
 
-def make_batch(batch_size: int, height: int, width: int, frames: int = 3, seed: int = 0) -> dict[str, torch.Tensor]:
-    """A random batch in the sample-dict layout (docs/DESIGN.md): content does not change the cost."""
+def make_batch(batch_size: int, height: int, width: int, frames: int = 3, seed: int = 0,
+               smooth: bool = False) -> dict[str, torch.Tensor]:
+    """A random batch in the sample-dict layout (docs/DESIGN.md): content does not change the cost.
+
+    smooth: images of bicubic-upsampled coarse noise (an 8x coarser grid) instead of pixel noise. A
+    bilinear sample's gradient jumps where the sample crosses a pixel boundary, by about the image's
+    second difference; on pixel noise that jump is as large as the gradient itself, and float rounding
+    decides which side a few samples fall on, so two orderings of the same float32 arithmetic (the
+    fused and the plain photometric path) differ more on it than on camera images. On smooth images
+    the jump is small: tests/test_fused_losses.py states its tolerance for them.
+    """
     g = torch.Generator().manual_seed(seed)
-    images = torch.rand(batch_size, frames, 3, height, width, generator=g)
+    if smooth:
+        coarse = torch.rand(batch_size * frames, 3, max(height // 8, 1), max(width // 8, 1), generator=g)
+        images = F.interpolate(coarse, size=(height, width), mode="bicubic", align_corners=False).clamp(0, 1)
+        images = images.view(batch_size, frames, 3, height, width)
+    else:
+        images = torch.rand(batch_size, frames, 3, height, width, generator=g)
     K = torch.as_tensor(kitti_like_intrinsics(width, height), dtype=torch.float32).expand(batch_size, 3, 3).clone()
     mask = torch.zeros(batch_size, 1, height, width)
     mask[..., height // 2 :, :] = 1.0
@@ -120,9 +135,10 @@ def bench_train(height: int, width: int, batch_size: int, precision: str, steps:
     """Median seconds of a full training step and of its parts; images/s = batch_size / step time.
 
     Also: the first step's seconds (torch.compile's one-off cost is in it), the peak resident memory
-    of the steps (GiB, Linux), and `fast_path_difference` of the freshly built model on the batch
-    (before any step: after Adam steps, pixels whose minimum over sources is a near-tie can change
-    winner under float rounding, which moves the gradient but not the loss).
+    of the steps (GiB, Linux), and `fast_path_difference` of the freshly built model, before any step
+    (after Adam steps, pixels whose minimum over sources is a near-tie can change winner under float
+    rounding, which moves the gradient but not the loss). That check runs on a smooth batch of the
+    same size (make_batch), the images tests/test_fused_losses.py states its tolerance for.
     profile: print torch.profiler's table of one step (operators by self CPU time) to stderr.
     """
     model, optimizer = build_module(overrides)
@@ -163,7 +179,8 @@ def bench_train(height: int, width: int, batch_size: int, precision: str, steps:
     result = {"height": height, "width": width, "batch_size": batch_size, "precision": precision,
               "native_bf16": cpu_has_native_bf16(), "channels_last": model.channels_last,
               "fused_photometric": model.fused_photometric, "compiled": model.reprojection_fn is not min_reprojection_losses}
-    result["fast_path_loss_rel_diff"], result["fast_path_grad_rel_diff"] = fast_path_difference(model, batch, autocast)
+    smooth = make_batch(batch_size, height, width, frames=len(model.frame_ids), smooth=True)
+    result["fast_path_loss_rel_diff"], result["fast_path_grad_rel_diff"] = fast_path_difference(model, smooth, autocast)
     can_measure_memory = _reset_peak_memory()
     start = time.perf_counter()
     step()

@@ -104,6 +104,11 @@ class GroundNet(nn.Module):
     def forward(self, image: torch.Tensor, per_frame_gradient: bool = True) -> dict[str, torch.Tensor]:
         if image.dim() != 4 or image.shape[1] != 3:
             raise ValueError(f"image must have shape (B, 3, H, W), got {tuple(image.shape)}")
+        rows, cols = self.feature_size(image.shape[2], image.shape[3])
+        if rows < self.pool_grid[0] or cols < self.pool_grid[1]:
+            # checked from the sizes, so that a held forward, which skips the encoder, refuses it too
+            raise ValueError(f"pool_grid {self.pool_grid} has more cells than the encoder's {rows}x{cols} "
+                             f"feature map for a {image.shape[2]}x{image.shape[3]} input")
         gradient = per_frame_gradient and torch.is_grad_enabled()
         if self.training and not gradient and self._head_is_zero():
             # A held head at its zero start (the warm-up): the per-frame residuals are zero whatever the
@@ -111,12 +116,7 @@ class GroundNet(nn.Module):
             residuals = self.residual_scale.new_zeros((image.shape[0], 3))  # float32, on the network's device
         else:
             with torch.set_grad_enabled(gradient):
-                features = self.features(image)
-                if features.shape[2] < self.pool_grid[0] or features.shape[3] < self.pool_grid[1]:
-                    raise ValueError(f"pool_grid {self.pool_grid} has more cells than the encoder's "
-                                     f"{features.shape[2]}x{features.shape[3]} feature map for a "
-                                     f"{image.shape[2]}x{image.shape[3]} input")
-                pooled = grid_pool(features, self.pool_grid)
+                pooled = grid_pool(self.features(image), self.pool_grid)
                 # float32 residuals: in bf16 the height 1.65 m would be resolved only to about 8 mm.
                 residuals = self.head(pooled).float() * self.residual_scale
         if self.mounting is not None:
@@ -126,6 +126,12 @@ class GroundNet(nn.Module):
     def _head_is_zero(self) -> bool:
         last = self.head[-1]
         return not (bool(last.weight.any()) or bool(last.bias.any()))
+
+    def feature_size(self, height: int, width: int) -> tuple[int, int]:
+        """(rows, cols) of the encoder's deepest feature map for a height x width input: the input
+        downsampling floors, and each of the ResNet's five stride-2 stages (padded convolutions and max
+        pooling) gives ceil(n / 2), so the map is ceil(n / 32) of the downsampled size."""
+        return tuple(-(-(n // self.input_downsample) // 32) for n in (height, width))
 
     def features(self, image: torch.Tensor) -> torch.Tensor:
         """The encoder's deepest feature map (B, C, H/32, W/32) of image (B, 3, H, W) in [0, 1], before the
