@@ -38,6 +38,27 @@ def test_depth_of_the_plane_itself_gives_zero():
     assert float(out.num_pixels) > 0.3 * H * W  # the lower half of the image and more, up to 30 m... 40 m
 
 
+@pytest.mark.parametrize("denominator", [0.0, 1e-30, -1e-30])
+def test_a_pixel_row_on_the_horizon_gives_the_plane_a_finite_gradient(denominator):
+    # K's principal row on a pixel centre: for a level plane the rays of that row are parallel to it
+    # (N^T K^-1 p = 0), or as near as float32 rounding puts them. Their plane depth is a miss (inf, left
+    # out), and the loss's gradient for the plane must stay finite: a masked 0 times h / 0^2 was NaN,
+    # which Adam wrote into the Ground-CNN's weights in a real run (BENCHMARKS.md, issue 9 D).
+    K = torch.tensor([[[100.0, 0.0, 79.5], [0.0, 100.0, 20.0], [0.0, 0.0, 1.0]]])
+    inv_K = torch.linalg.inv(K)
+    normal = torch.tensor([[0.0, -1.0, denominator]], requires_grad=True)  # N_z: the horizon row's N^T K^-1 p
+    height = torch.tensor([1.65], requires_grad=True)
+    induced = plane_depth(inv_K, normal, height, (H, W))
+    assert bool(torch.isinf(induced[0, 0, 20]).all())  # the horizon row misses the plane
+    assert bool(torch.isinf(induced[0, 0, :20]).all()) and bool(torch.isfinite(induced[0, 0, 21:]).all())
+    depth = torch.where(torch.isfinite(induced), 1.1 * induced, torch.full_like(induced, 100.0)).detach()
+    out = road_depth_loss(depth, normal, height, inv_K, torch.ones(1, 1, H, W))
+    out.loss.backward()
+    assert float(out.loss) == pytest.approx(math.log(1.1), rel=1e-4)
+    assert bool(torch.isfinite(normal.grad).all()) and bool(torch.isfinite(height.grad).all())
+    assert float(height.grad) == pytest.approx(-1.0 / 1.65, rel=1e-4)  # d/dh of log(1.1 G) - log G(h) ... = -1/h
+
+
 def test_depth_ten_percent_too_far_gives_log_one_point_one():
     depth, mask = _road()
     out = road_depth_loss(1.1 * depth, NORMAL, HEIGHT, _inv_K(), mask)

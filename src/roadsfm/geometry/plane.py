@@ -93,10 +93,17 @@ def plane_homography(K: torch.Tensor, s_T_t: torch.Tensor, normal: torch.Tensor,
     return K @ euclidean @ torch.linalg.inv(K)
 
 
+PARALLEL_RAY = 1e-6  # |N^T K^-1 p| below which plane_depth treats a ray as parallel to the plane
+
+
 def plane_depth(inv_K: torch.Tensor, normal: torch.Tensor, height: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     """Depth (B, 1, H, W) of the plane N^T P + h = 0 seen through each pixel; inf where the ray misses it.
 
-    For the ray P = z K^-1 p: z = -h / (N^T K^-1 p), valid where positive.
+    For the ray P = z K^-1 p: z = -h / (N^T K^-1 p), valid where positive. A ray within
+    PARALLEL_RAY of parallel to the plane (|N^T K^-1 p| below it: a depth beyond 1,650 km for
+    h = 1.65 m) counts as a miss, and is divided by nothing: a ray exactly parallel (a pixel row on
+    the horizon) would give inf, whose gradient 0 * h / 0^2 is NaN for the plane even where the depth
+    is masked out. That NaN once reached the Ground-CNN's weights in training (BENCHMARKS.md, issue 9 D).
     """
     from .warp import pixel_grid  # local import: warp imports nothing from here
 
@@ -104,8 +111,9 @@ def plane_depth(inv_K: torch.Tensor, normal: torch.Tensor, height: torch.Tensor,
     height_px, width_px = size
     rays = inv_K @ pixel_grid(height_px, width_px, inv_K.dtype, inv_K.device).reshape(1, -1, 3).transpose(1, 2)
     denom = (normal.unsqueeze(1) @ rays).squeeze(1)
-    z = -height.view(-1, 1) / denom
-    z = torch.where(z > 0, z, torch.full_like(z, float("inf")))
+    meets = denom.abs() > PARALLEL_RAY
+    z = -height.view(-1, 1) / torch.where(meets, denom, torch.ones_like(denom))
+    z = torch.where(meets & (z > 0), z, torch.full_like(z, float("inf")))
     return z.reshape(-1, 1, height_px, width_px)
 
 
