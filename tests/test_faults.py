@@ -248,6 +248,30 @@ def test_nonfinite_loss_skips_batch_when_configured(tiny_world, tmp_path):
     assert model.training_step(batch, 0) is None
 
 
+@pytest.mark.parametrize("policy", ["raise", "skip"])
+def test_nonfinite_gradient_with_a_finite_loss_never_reaches_the_weights(tiny_world, tmp_path, policy):
+    # a finite loss can have a NaN gradient (a masked-out 0 * inf); Adam would write it into the weights
+    model = build_model(compose_config("train", tiny_overrides(tiny_world) + [f"model.nonfinite={policy}"], tmp_path))
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
+    batch = make_batch(2, 64, 160)
+    loss = model.training_step(batch, 0)
+    assert bool(torch.isfinite(loss))
+    loss.backward()
+    model.on_before_optimizer_step(optimizer)  # finite gradients pass untouched
+    weight = next(model.depth_net.parameters())
+    assert weight.grad is not None
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    weight.grad.view(-1)[0] = float("nan")
+    if policy == "raise":
+        with pytest.raises(FloatingPointError, match=r"non-finite gradient at global step 0 .* in depth_net \(set model\.nonfinite=skip"):
+            model.on_before_optimizer_step(optimizer)
+        return
+    with pytest.warns(UserWarning, match=r"non-finite gradient .* in depth_net: optimizer step skipped"):
+        model.on_before_optimizer_step(optimizer)
+    optimizer.step()
+    assert all(torch.equal(v, before[k]) for k, v in model.state_dict().items())
+
+
 class SignalAtStep(Callback):
     """Sends this process a signal once training reaches step `at` (as `kill` from outside would)."""
 

@@ -109,7 +109,10 @@ class RoadSfMModule(L.LightningModule):
         scheduler: a partial taking the optimizer, or None.
         frame_ids: frame offsets of the samples, target first (default [0, -1, 1]).
         camera_height: h_c, the calibrated camera height in metres used by the scale step.
-        nonfinite: `raise` stops with the step and term named; `skip` skips the batch.
+        nonfinite: `raise` stops with the step and term named; `skip` skips the batch. Gradients are
+            checked too, before each optimizer step: a finite loss can still have a NaN gradient (a
+            masked-out division by zero), which Adam would write into the weights. `raise` names the
+            networks, `skip` drops that step's gradients (Adam leaves every weight as it was).
         log_images_every_n_epochs: how often the first validation batch is drawn into the logger.
         channels_last: run the CNNs in channels-last memory format (true), NCHW (false), or `auto`:
             decided when training starts (`setup`) by roadsfm.hardware.prefer_channels_last from the
@@ -396,6 +399,19 @@ class RoadSfMModule(L.LightningModule):
             raise FloatingPointError(message + " (set model.nonfinite=skip to skip such batches instead)")
         rank_zero_warn(message + ": batch skipped")
         return False
+
+    def on_before_optimizer_step(self, optimizer) -> None:
+        grads = [p.grad for p in self.parameters() if p.grad is not None]
+        if not grads or bool(torch.stack([torch.isfinite(g).all() for g in grads]).all()):  # one sync a step
+            return
+        nets = sorted({name.split(".")[0] for name, p in self.named_parameters()
+                       if p.grad is not None and not bool(torch.isfinite(p.grad).all())})
+        message = f"non-finite gradient at global step {self.global_step} (epoch {self.current_epoch}) in {', '.join(nets)}"
+        if self.nonfinite == "raise":
+            raise FloatingPointError(message + " (set model.nonfinite=skip to skip such steps instead)")
+        rank_zero_warn(message + ": optimizer step skipped")
+        for p in self.parameters():
+            p.grad = None
 
     # ------------------------------------------------------------------ Lightning hooks
     def training_step(self, batch, batch_idx):
