@@ -401,11 +401,12 @@ class RoadSfMModule(L.LightningModule):
         return False
 
     def on_before_optimizer_step(self, optimizer) -> None:
-        grads = [p.grad for p in self.parameters() if p.grad is not None]
-        if not grads or bool(torch.stack([torch.isfinite(g).all() for g in grads]).all()):  # one sync a step
+        # A NaN or inf anywhere makes a tensor's sum non-finite: one read of each gradient and one sync a
+        # step (14 ms for the quickstart's 38.5M parameters on one CPU thread, against 176 ms for isfinite)
+        sums = {name: p.grad.sum() for name, p in self.named_parameters() if p.grad is not None}
+        if not sums or bool(torch.stack(list(sums.values())).isfinite().all()):
             return
-        nets = sorted({name.split(".")[0] for name, p in self.named_parameters()
-                       if p.grad is not None and not bool(torch.isfinite(p.grad).all())})
+        nets = sorted({name.split(".")[0] for name, total in sums.items() if not bool(total.isfinite())})
         message = f"non-finite gradient at global step {self.global_step} (epoch {self.current_epoch}) in {', '.join(nets)}"
         if self.nonfinite == "raise":
             raise FloatingPointError(message + " (set model.nonfinite=skip to skip such steps instead)")
