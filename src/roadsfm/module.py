@@ -391,28 +391,27 @@ class RoadSfMModule(L.LightningModule):
         bad = [name for name, value in terms.items() if not torch.isfinite(value).all()]
         if not bad:
             return True
-        message = (
-            f"non-finite loss at global step {self.global_step} (epoch {self.current_epoch}): "
-            + ", ".join(f"{name} = {terms[name].item()}" for name in bad)
-        )
-        if self.nonfinite == "raise":
-            raise FloatingPointError(message + " (set model.nonfinite=skip to skip such batches instead)")
-        rank_zero_warn(message + ": batch skipped")
+        self._nonfinite("loss", ": " + ", ".join(f"{name} = {terms[name].item()}" for name in bad), "batches", "batch")
         return False
 
     def on_before_optimizer_step(self, optimizer) -> None:
         # A NaN or inf anywhere makes a tensor's sum non-finite: one read of each gradient and one sync a
-        # step (14 ms for the quickstart's 38.5M parameters on one CPU thread, against 176 ms for isfinite)
+        # step (16 ms for the quickstart's 38.5M parameters on one CPU thread, against 180 ms for isfinite)
         sums = {name: p.grad.sum() for name, p in self.named_parameters() if p.grad is not None}
         if not sums or bool(torch.stack(list(sums.values())).isfinite().all()):
             return
         nets = sorted({name.split(".")[0] for name, total in sums.items() if not bool(total.isfinite())})
-        message = f"non-finite gradient at global step {self.global_step} (epoch {self.current_epoch}) in {', '.join(nets)}"
-        if self.nonfinite == "raise":
-            raise FloatingPointError(message + " (set model.nonfinite=skip to skip such steps instead)")
-        rank_zero_warn(message + ": optimizer step skipped")
+        self._nonfinite("gradient", " in " + ", ".join(nets), "steps", "optimizer step")
         for p in self.parameters():
             p.grad = None
+
+    def _nonfinite(self, what: str, detail: str, such: str, skipped: str) -> None:
+        """The `nonfinite` policy for a non-finite `what` (loss, gradient): raise naming the step, or
+        (skip) warn that this `skipped` (batch, optimizer step) is skipped."""
+        message = f"non-finite {what} at global step {self.global_step} (epoch {self.current_epoch}){detail}"
+        if self.nonfinite == "raise":
+            raise FloatingPointError(f"{message} (set model.nonfinite=skip to skip such {such} instead)")
+        rank_zero_warn(f"{message}: {skipped} skipped")
 
     # ------------------------------------------------------------------ Lightning hooks
     def training_step(self, batch, batch_idx):
