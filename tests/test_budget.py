@@ -12,7 +12,7 @@ from torch.utils.data import DataLoader, TensorDataset
 from train_helpers import REPO
 
 from roadsfm import budget
-from roadsfm.budget import TimeBudget, parse_duration
+from roadsfm.budget import BudgetDecay, TimeBudget, parse_duration
 
 
 class FakeClock:
@@ -32,11 +32,13 @@ class TimedModel(L.LightningModule):
         self.clock, self.setup_s, self.step_s, self.val_batch_s = clock, setup_s, step_s, val_batch_s
         self.validations = 0  # full validations, the sanity check not counted
         self.first_val_batch_extra_s = 0.0
+        self.lrs: list[float] = []  # the learning rate each training step ran with
 
     def setup(self, stage: str) -> None:  # where the synthetic world is generated
         self.clock.now += self.setup_s
 
     def training_step(self, batch, batch_idx):
+        self.lrs.append(self.trainer.optimizers[0].param_groups[0]["lr"])
         self.clock.now += self.step_s
         return self.layer(batch[0]).pow(2).mean()
 
@@ -52,17 +54,18 @@ class TimedModel(L.LightningModule):
         return torch.optim.SGD(self.parameters(), lr=0.01)
 
 
-def fit(tmp_path, total: float, setup_s: float = 50.0, step_s: float = 10.0, val_batch_s: float = 3.0,
-        sanity_steps: int = 1, first_val_batch_extra_s: float = 0.0):
+def fit(tmp_path, total: float | None, setup_s: float = 50.0, step_s: float = 10.0, val_batch_s: float = 3.0,
+        sanity_steps: int = 1, first_val_batch_extra_s: float = 0.0, callbacks=(), max_epochs: int = 100):
     """Epochs of 6 steps, a validation of 4 batches after each, a sanity check of `sanity_steps` batches (the first
-    costing `first_val_batch_extra_s` more); returns model, trainer, clock, budget."""
+    costing `first_val_batch_extra_s` more), with `callbacks` after the budget (none with total None); returns
+    model, trainer, clock, budget."""
     clock = FakeClock()
-    timer = TimeBudget(total=total, margin_s=5.0, since="job", clock=clock)
+    timer = TimeBudget(total=total, margin_s=5.0, since="job", clock=clock) if total is not None else None
     model = TimedModel(clock, setup_s, step_s, val_batch_s)
     model.first_val_batch_extra_s = first_val_batch_extra_s
     data = DataLoader(TensorDataset(torch.randn(24, 4)), batch_size=4)
-    trainer = L.Trainer(max_epochs=100, limit_train_batches=6, limit_val_batches=4, num_sanity_val_steps=sanity_steps,
-                        callbacks=[timer], logger=False, enable_checkpointing=False, enable_progress_bar=False,
+    trainer = L.Trainer(max_epochs=max_epochs, limit_train_batches=6, limit_val_batches=4,
+                        num_sanity_val_steps=sanity_steps, callbacks=[c for c in (timer, *callbacks) if c], logger=False, enable_checkpointing=False, enable_progress_bar=False,
                         enable_model_summary=False, accelerator="cpu", default_root_dir=tmp_path)
     trainer.fit(model, train_dataloaders=data, val_dataloaders=data)
     return model, trainer, clock, timer
@@ -176,3 +179,55 @@ def test_a_bad_margin_or_clock_start_is_refused_naming_the_argument():
         TimeBudget(total=60, margin_s=60)
     with pytest.raises(ValueError, match="callbacks.time_budget.since"):
         TimeBudget(total=60, since="epoch")
+
+
+def test_the_learning_rate_falls_once_when_the_budgets_fraction_has_passed(tmp_path, caplog):
+    # total 200, at 0.5: batches start at t = 53, 63, ..., 103; the sixth (step 5 done) is the first after 100 s
+    decay = BudgetDecay(at=0.5, gamma=0.1)
+    with caplog.at_level(logging.INFO, logger="roadsfm.budget"):
+        model, trainer, clock, timer = fit(tmp_path, total=200, callbacks=[decay])
+    assert trainer.global_step == 11  # the budget stops where it did without the decay
+    assert model.lrs == pytest.approx([0.01] * 5 + [0.001] * 6)
+    assert decay.decayed_at_step == 5
+    trainer.save_checkpoint(tmp_path / "after.ckpt")  # what a resumed run's BudgetDecay is loaded from
+    assert torch.load(tmp_path / "after.ckpt", weights_only=False)["callbacks"]["BudgetDecay"] == {"decayed_at_step": 5}
+    assert any("learning rate x0.1 from step 5: 103 s of the 200 s budget passed" in r.getMessage()
+               for r in caplog.records)
+
+
+def test_a_run_resumed_after_the_decay_does_not_decay_again(tmp_path):
+    decay = BudgetDecay(at=0.1, gamma=0.1)
+    decay.load_state_dict({"decayed_at_step": 5})  # what a checkpoint written after the decay holds
+    model, _, _, _ = fit(tmp_path, total=200, callbacks=[decay])
+    assert model.lrs == pytest.approx([0.01] * 11)  # the checkpoint's optimizer carries the decayed rate itself
+
+
+def test_the_decay_composes_with_an_epoch_scheduler(tmp_path):
+    class Stepped(TimedModel):
+        def configure_optimizers(self):
+            optimizer = torch.optim.SGD(self.parameters(), lr=0.01)
+            return {"optimizer": optimizer, "lr_scheduler": torch.optim.lr_scheduler.StepLR(optimizer, 1, gamma=0.5)}
+
+    decay = BudgetDecay(at=0.5, gamma=0.1)
+    clock = FakeClock()
+    timer = TimeBudget(total=200, margin_s=5.0, since="job", clock=clock)
+    model = Stepped(clock, 50.0, 10.0, 3.0)
+    data = DataLoader(TensorDataset(torch.randn(24, 4)), batch_size=4)
+    trainer = L.Trainer(max_epochs=100, limit_train_batches=6, limit_val_batches=4, num_sanity_val_steps=1,
+                        callbacks=[timer, decay], logger=False, enable_checkpointing=False, enable_progress_bar=False,
+                        enable_model_summary=False, accelerator="cpu", default_root_dir=tmp_path)
+    trainer.fit(model, train_dataloaders=data, val_dataloaders=data)
+    # epoch 0: five steps at 0.01, the sixth decayed; epoch 1: StepLR halves the decayed rate
+    assert model.lrs == pytest.approx([0.01] * 5 + [0.001] + [0.0005] * 5)
+
+
+def test_the_decay_without_a_budget_is_refused_naming_both_callbacks(tmp_path):
+    with pytest.raises(ValueError, match=r"callbacks.budget_decay .* callbacks.time_budget"):
+        fit(tmp_path, total=None, callbacks=[BudgetDecay()], max_epochs=1)
+
+
+@pytest.mark.parametrize("at, gamma, name", [(0, 0.1, "at"), (1.0, 0.1, "at"), (True, 0.1, "at"), ("0.9", 0.1, "at"),
+                                             (0.9, 0, "gamma"), (0.9, 1.0, "gamma"), (0.9, -0.1, "gamma")])
+def test_a_bad_decay_is_refused_naming_the_argument(at, gamma, name):
+    with pytest.raises(ValueError, match=f"callbacks.budget_decay.{name}"):
+        BudgetDecay(at=at, gamma=gamma)

@@ -184,6 +184,8 @@ def test_long_experiment_is_the_quickstart_for_longer_with_step_checkpoints(tmp_
     every = hydra.utils.instantiate(long.callbacks.step_checkpoint)
     assert every._every_n_train_steps == 1000 and every.save_top_k == -1
     assert long.callbacks.step_checkpoint.dirpath == str(tmp_path / "l" / "checkpoints")
+    decay = hydra.utils.instantiate(long.callbacks.budget_decay)
+    assert (decay.at, decay.gamma) == (0.9, 0.1) and "budget_decay" not in quick.callbacks
 
 
 def test_slurm_launcher_config_composes(tmp_path):

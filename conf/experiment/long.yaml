@@ -1,7 +1,8 @@
 # @package _global_
 # Issue 9 D, "where it converges": the quickstart's recipe (same world, resolution, losses and network
 # starts) trained within 2.5 hours on 2 cores instead of 20 minutes, keeping a checkpoint every
-# 1,000 steps so that the learning curve can be evaluated on held-out worlds (BENCHMARKS.md, issue 9 D).
+# 1,000 steps so that the learning curve can be evaluated on held-out worlds, and decaying the learning rate
+# for the budget's last tenth (BENCHMARKS.md, issue 9 D).
 #   python train.py experiment=long
 defaults:
   - quickstart
@@ -19,4 +20,8 @@ callbacks:
     auto_insert_metric_name: false
     every_n_train_steps: 1000
     save_top_k: -1
+  budget_decay:             # lr x0.1 once 90 % of the budget has passed: the paper's late decay, which its 20 epochs have
+    _target_: roadsfm.budget.BudgetDecay   # and 2.5 hours on 2 cores (epoch 8) never reach (BENCHMARKS.md, issue 9 D)
+    at: 0.9
+    gamma: 0.1
 task_name: train_long

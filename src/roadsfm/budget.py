@@ -182,6 +182,57 @@ class TimeBudget(Callback):
         trainer.should_stop = trainer.should_stop or stop
 
 
+
+class BudgetDecay(Callback):
+    """Multiplies every optimizer's learning rate by `gamma` once, at the first training batch after `at` of the
+    time budget (callbacks.time_budget) has passed.
+
+    The paper trains 20 epochs from lr 1e-4 with Monodepth2's step decay (conf/optim: x0.1 after epoch 15, 75 %
+    of training). A run bounded by time ends before epoch 15 (`experiment=long`'s 2.5 hours on 2 cores end in
+    epoch 8), so that decay never comes; this one comes at a fraction of the budget instead, and conf/optim's
+    scheduler still applies on top of it. Whether it has decayed is saved in checkpoints: a resumed run does
+    not decay again (its optimizer's learning rate comes back from the checkpoint already decayed), and one
+    resumed before the decay decays at `at` of its own budget (a resumed command gets a new budget).
+    """
+
+    def __init__(self, at: float = 0.9, gamma: float = 0.1) -> None:
+        if not (isinstance(at, (int, float)) and not isinstance(at, bool) and 0 < at < 1):
+            raise ValueError(f"callbacks.budget_decay.at must be a fraction of the time budget in (0, 1), got {at!r}")
+        if not (isinstance(gamma, (int, float)) and not isinstance(gamma, bool) and 0 < gamma < 1):
+            raise ValueError(f"callbacks.budget_decay.gamma must be a factor in (0, 1), got {gamma!r}")
+        self.at, self.gamma = float(at), float(gamma)
+        self.decayed_at_step: int | None = None
+        self._budget: TimeBudget | None = None
+
+    def setup(self, trainer, pl_module, stage: str) -> None:
+        if stage != "fit":
+            return
+        budgets = [c for c in trainer.callbacks if isinstance(c, TimeBudget)]
+        if not budgets:
+            raise ValueError("callbacks.budget_decay decays at a fraction of the time budget, and this run has none: "
+                             "add callbacks.time_budget, or remove the decay with ~callbacks.budget_decay")
+        self._budget = budgets[0]
+
+    def on_train_batch_start(self, trainer, pl_module, batch, batch_idx) -> None:
+        if self.decayed_at_step is not None or self._budget is None:
+            return
+        due = self._budget.elapsed() >= self.at * self._budget.total_s
+        if not bool(trainer.strategy.broadcast(due)):  # rank 0's clock decides, as the budget's stop does
+            return
+        for optimizer in trainer.optimizers:
+            for group in optimizer.param_groups:
+                group["lr"] *= self.gamma
+        self.decayed_at_step = trainer.global_step
+        log.info("learning rate x%g from step %d: %.0f s of the %.0f s budget passed (callbacks.budget_decay.at %g)",
+                 self.gamma, trainer.global_step, self._budget.elapsed(), self._budget.total_s, self.at)
+
+    def state_dict(self) -> dict:
+        return {"decayed_at_step": self.decayed_at_step}
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        self.decayed_at_step = state_dict.get("decayed_at_step")
+
+
 def _sanity_batches(start: float, batch_ends: list[float], end: float) -> tuple[float, float]:
     """(first batch, each later batch) in seconds from a sanity check that started at `start`, ended its
     batches (one at least) at `batch_ends` and ended at `end`.
