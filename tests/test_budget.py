@@ -55,13 +55,14 @@ class TimedModel(L.LightningModule):
 
 
 def fit(tmp_path, total: float | None, setup_s: float = 50.0, step_s: float = 10.0, val_batch_s: float = 3.0,
-        sanity_steps: int = 1, first_val_batch_extra_s: float = 0.0, callbacks=(), max_epochs: int = 100):
+        sanity_steps: int = 1, first_val_batch_extra_s: float = 0.0, callbacks=(), max_epochs: int = 100,
+        model_class=None):
     """Epochs of 6 steps, a validation of 4 batches after each, a sanity check of `sanity_steps` batches (the first
-    costing `first_val_batch_extra_s` more), with `callbacks` after the budget (none with total None); returns
-    model, trainer, clock, budget."""
+    costing `first_val_batch_extra_s` more), with `callbacks` after the budget (none with total None), of a
+    `model_class` (TimedModel's signature; TimedModel if None); returns model, trainer, clock, budget."""
     clock = FakeClock()
     timer = TimeBudget(total=total, margin_s=5.0, since="job", clock=clock) if total is not None else None
-    model = TimedModel(clock, setup_s, step_s, val_batch_s)
+    model = (model_class or TimedModel)(clock, setup_s, step_s, val_batch_s)
     model.first_val_batch_extra_s = first_val_batch_extra_s
     data = DataLoader(TensorDataset(torch.randn(24, 4)), batch_size=4)
     trainer = L.Trainer(max_epochs=max_epochs, limit_train_batches=6, limit_val_batches=4,
@@ -208,15 +209,7 @@ def test_the_decay_composes_with_an_epoch_scheduler(tmp_path):
             optimizer = torch.optim.SGD(self.parameters(), lr=0.01)
             return {"optimizer": optimizer, "lr_scheduler": torch.optim.lr_scheduler.StepLR(optimizer, 1, gamma=0.5)}
 
-    decay = BudgetDecay(at=0.5, gamma=0.1)
-    clock = FakeClock()
-    timer = TimeBudget(total=200, margin_s=5.0, since="job", clock=clock)
-    model = Stepped(clock, 50.0, 10.0, 3.0)
-    data = DataLoader(TensorDataset(torch.randn(24, 4)), batch_size=4)
-    trainer = L.Trainer(max_epochs=100, limit_train_batches=6, limit_val_batches=4, num_sanity_val_steps=1,
-                        callbacks=[timer, decay], logger=False, enable_checkpointing=False, enable_progress_bar=False,
-                        enable_model_summary=False, accelerator="cpu", default_root_dir=tmp_path)
-    trainer.fit(model, train_dataloaders=data, val_dataloaders=data)
+    model, _, _, _ = fit(tmp_path, total=200, callbacks=[BudgetDecay(at=0.5, gamma=0.1)], model_class=Stepped)
     # epoch 0: five steps at 0.01, the sixth decayed; epoch 1: StepLR halves the decayed rate
     assert model.lrs == pytest.approx([0.01] * 5 + [0.001] + [0.0005] * 5)
 
