@@ -20,8 +20,11 @@ callbacks:
     auto_insert_metric_name: false
     every_n_train_steps: 1000
     save_top_k: -1
-  budget_decay:             # lr x0.1 once 90 % of the budget has passed: the paper's late decay, which its 20 epochs have
-    _target_: roadsfm.budget.BudgetDecay   # and 2.5 hours on 2 cores (epoch 8) never reach (BENCHMARKS.md, issue 9 D)
+  # The learning rate x0.1 once 90 % of the budget has passed (2 h 15 min): the paper's late decay, which
+  # conf/optim's StepLR gives after epoch 15 and 2.5 hours on 2 cores (epoch 8) never reach. 0.9 is where
+  # it was measured (BENCHMARKS.md, issue 9 D, "A late learning-rate decay").
+  budget_decay:
+    _target_: roadsfm.budget.BudgetDecay
     at: 0.9
     gamma: 0.1
 task_name: train_long

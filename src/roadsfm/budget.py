@@ -1,6 +1,7 @@
 """A wall-clock budget for a whole training command (the quickstart's 20 minutes): world generation, the
 sanity check, training, the final validation and its checkpoints all fit inside it. Lightning's Timer
-(`trainer.max_time`) counts the training loop alone, so a slow world or a slow validation overran it."""
+(`trainer.max_time`) counts the training loop alone, so a slow world or a slow validation overran it.
+BudgetDecay lowers the learning rate once a fraction of that budget has passed."""
 
 from __future__ import annotations
 
@@ -180,7 +181,6 @@ class TimeBudget(Callback):
                                 f"{val:.0f} s, and {self.margin_s:.0f} s are kept for the end")
             log.info(self.stop_reason)
         trainer.should_stop = trainer.should_stop or stop
-
 
 
 class BudgetDecay(Callback):
