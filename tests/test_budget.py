@@ -66,7 +66,8 @@ def fit(tmp_path, total: float | None, setup_s: float = 50.0, step_s: float = 10
     model.first_val_batch_extra_s = first_val_batch_extra_s
     data = DataLoader(TensorDataset(torch.randn(24, 4)), batch_size=4)
     trainer = L.Trainer(max_epochs=max_epochs, limit_train_batches=6, limit_val_batches=4,
-                        num_sanity_val_steps=sanity_steps, callbacks=[c for c in (timer, *callbacks) if c], logger=False, enable_checkpointing=False, enable_progress_bar=False,
+                        num_sanity_val_steps=sanity_steps, callbacks=[c for c in (timer, *callbacks) if c is not None],
+                        logger=False, enable_checkpointing=False, enable_progress_bar=False,
                         enable_model_summary=False, accelerator="cpu", default_root_dir=tmp_path)
     trainer.fit(model, train_dataloaders=data, val_dataloaders=data)
     return model, trainer, clock, timer

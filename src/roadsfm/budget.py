@@ -196,9 +196,9 @@ class BudgetDecay(Callback):
     """
 
     def __init__(self, at: float = 0.9, gamma: float = 0.1) -> None:
-        if not (isinstance(at, (int, float)) and not isinstance(at, bool) and 0 < at < 1):
+        if not _between_0_and_1(at):
             raise ValueError(f"callbacks.budget_decay.at must be a fraction of the time budget in (0, 1), got {at!r}")
-        if not (isinstance(gamma, (int, float)) and not isinstance(gamma, bool) and 0 < gamma < 1):
+        if not _between_0_and_1(gamma):
             raise ValueError(f"callbacks.budget_decay.gamma must be a factor in (0, 1), got {gamma!r}")
         self.at, self.gamma = float(at), float(gamma)
         self.decayed_at_step: int | None = None
@@ -231,6 +231,11 @@ class BudgetDecay(Callback):
 
     def load_state_dict(self, state_dict: dict) -> None:
         self.decayed_at_step = state_dict.get("decayed_at_step")
+
+
+def _between_0_and_1(value) -> bool:
+    """Whether `value` is a number (not a bool) strictly between 0 and 1."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and 0 < value < 1
 
 
 def _sanity_batches(start: float, batch_ends: list[float], end: float) -> tuple[float, float]:
