@@ -7,6 +7,7 @@ depth_net:
   min_depth: 0.1
   max_depth: 100.0
   init_depth: null     # metres to start at; null: Monodepth2's initialisation
+  fused_elu: true      # the decoder's ELUs as one compiled loop on CPUs (ATen's expm1 is slow there); the same values
 pose_net:
   _target_: roadsfm.models.PoseNet
   num_layers: 18

@@ -8,6 +8,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .activations import ELU
 from .resnet import ResnetEncoder
 
 # Decoder widths per level, finest first (Monodepth2's DepthDecoder).
@@ -24,9 +25,9 @@ def conv3x3(in_channels: int, out_channels: int) -> nn.Sequential:
     return nn.Sequential(nn.ReflectionPad2d(1), nn.Conv2d(in_channels, out_channels, kernel_size=3))
 
 
-def conv_elu(in_channels: int, out_channels: int) -> nn.Sequential:
-    # ELU may overwrite the conv output: the conv's backward needs only its input and weights.
-    return nn.Sequential(conv3x3(in_channels, out_channels), nn.ELU(inplace=True))
+def conv_elu(in_channels: int, out_channels: int, fused_elu: bool = True) -> nn.Sequential:
+    # The ELU's backward needs only its output, the conv's only its input and weights: the conv output is freed.
+    return nn.Sequential(conv3x3(in_channels, out_channels), ELU(fused=fused_elu))
 
 
 def disp_to_depth(disp: torch.Tensor, min_depth: float = MIN_DEPTH, max_depth: float = MAX_DEPTH) -> torch.Tensor:
@@ -42,7 +43,8 @@ def disp_to_depth(disp: torch.Tensor, min_depth: float = MIN_DEPTH, max_depth: f
 class DepthDecoder(nn.Module):
     """Upconv blocks (ELU, nearest x2 upsampling, skip connections) with sigmoid disparity heads."""
 
-    def __init__(self, num_ch_enc: tuple[int, ...], scales: tuple[int, ...] = (0, 1, 2, 3)):
+    def __init__(self, num_ch_enc: tuple[int, ...], scales: tuple[int, ...] = (0, 1, 2, 3), fused_elu: bool = True):
+        """fused_elu: the activations' fused CPU path (roadsfm.models.activations.ELU); the same values."""
         super().__init__()
         if not scales or any(s not in range(4) for s in scales):
             raise ValueError(f"scales must be a non-empty subset of (0, 1, 2, 3), got {scales}")
@@ -51,9 +53,9 @@ class DepthDecoder(nn.Module):
         self.upconv1 = nn.ModuleList()  # after upsampling and concatenating the skip
         for i in range(5):
             c_in = num_ch_enc[-1] if i == 4 else DECODER_CHANNELS[i + 1]
-            self.upconv0.append(conv_elu(c_in, DECODER_CHANNELS[i]))
+            self.upconv0.append(conv_elu(c_in, DECODER_CHANNELS[i], fused_elu))
             c_skip = num_ch_enc[i - 1] if i > 0 else 0
-            self.upconv1.append(conv_elu(DECODER_CHANNELS[i] + c_skip, DECODER_CHANNELS[i]))
+            self.upconv1.append(conv_elu(DECODER_CHANNELS[i] + c_skip, DECODER_CHANNELS[i], fused_elu))
         self.dispconv = nn.ModuleDict({str(s): conv3x3(DECODER_CHANNELS[s], 1) for s in self.scales})
 
     def forward(self, features: list[torch.Tensor]) -> list[torch.Tensor]:
@@ -87,16 +89,18 @@ class DepthNet(nn.Module):
         max_depth: float = MAX_DEPTH,
         weights_path: str | None = None,
         init_depth: float | None = None,
+        fused_elu: bool = True,
     ):
         """init_depth: None keeps Monodepth2's initialisation (sigmoid(0): about 0.2 m with the default
         range, a scale-free start); a depth in metres sets the disparity heads' biases so that training
-        starts at that depth, which a metric model trained from scratch for few steps needs."""
+        starts at that depth, which a metric model trained from scratch for few steps needs.
+        fused_elu: the decoder's ELUs as one fused loop on CPUs (roadsfm.models.activations), the same values."""
         super().__init__()
         if not 0 < min_depth < max_depth:
             raise ValueError(f"need 0 < min_depth < max_depth, got min_depth={min_depth}, max_depth={max_depth}")
         self.min_depth, self.max_depth = float(min_depth), float(max_depth)
         self.encoder = ResnetEncoder(num_layers, pretrained, num_input_images=1, weights_path=weights_path)
-        self.decoder = DepthDecoder(self.encoder.num_ch_enc, tuple(scales))
+        self.decoder = DepthDecoder(self.encoder.num_ch_enc, tuple(scales), fused_elu)
         self.scales = self.decoder.scales
         if init_depth is not None:
             if not self.min_depth < init_depth < self.max_depth:
