@@ -16,6 +16,7 @@ intrinsics: null
 output_dir: ${paths.output_dir}   # default: the run folder
 device: cpu         # cpu | cuda | cuda:N
 precision: 32       # 32 | bf16 (networks only; geometry stays float32)
+compile: false      # torch.compile the three networks, weights frozen: faster frames after a one-off compile (BENCHMARKS.md)
 camera_height: null # h_c in metres; null: the checkpoint's
 stride: 1           # every stride-th frame of the input
 max_frames: null

@@ -160,6 +160,21 @@ def test_python_api_gives_what_predict_py_writes(trained_checkpoint, raw_run):
     assert 0 < float(relative.max()) < 0.05  # the networks ran in bf16: close, but not bit-equal
 
 
+def test_compiled_graphs_give_the_eager_outputs(trained_checkpoint):
+    """compile=true (predict.py, evaluate.py): inductor with frozen weights, the same outputs to float rounding."""
+    eager = Predictor.from_checkpoint(trained_checkpoint, device="cpu")
+    compiled = Predictor(eager.model, eager.spec, device="cpu", compile=True)
+    assert compiled.compiled and not eager.compiled
+    frames = np.stack([read_image(p) for p in RAW_FRAMES_20[:2]])
+    work = eager.to_working(torch.from_numpy(frames).permute(0, 3, 1, 2).float() / 255)
+    K = torch.as_tensor(raw_K(), dtype=torch.float64)[None]
+    a, b = eager.infer(work[1:], work[:1], K), compiled.infer(work[1:], work[:1], K)
+    for key in ("raw_depth", "depth", "normal", "height", "s_T_t", "H"):
+        assert torch.allclose(b[key], a[key], rtol=1e-4, atol=1e-6), key
+    assert all(isinstance(run, torch._dynamo.eval_frame.OptimizedModule)
+               for run in (compiled._run_depth, compiled._run_pose, compiled._run_ground))
+
+
 def test_video_input_gives_timestamps_from_the_video_and_a_video_by_default(trained_checkpoint, tmp_path):
     video = tmp_path / "drive.mp4"
     writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"mp4v"), 10.0, (NATIVE[1] // 2 * 2, NATIVE[0] // 2 * 2))

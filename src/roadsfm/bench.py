@@ -10,6 +10,7 @@ config (with its workers) in samples/s, to compare with the step's images/s.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import statistics
 import time
@@ -247,34 +248,41 @@ def bench_loader(overrides=None, batches: int = 20, warmup: int = 3) -> dict:
             "num_workers": datamodule.num_workers, "batch_s": seconds, "samples_per_s": datamodule.batch_size / seconds}
 
 
-def bench_infer(height: int, width: int, precision: str, steps: int, warmup: int, overrides=None) -> dict:
+def bench_infer(height: int, width: int, precision: str, steps: int, warmup: int, overrides=None,
+                compile: bool = False) -> dict:
     """Depth-CNN inference at batch 1 (Monodepth2's anchor) and the Predictor's whole per-pair inference:
-    depth, pose, Ground-CNN and the road homography (roadsfm.inference.Predictor.infer), model only."""
+    depth, pose, Ground-CNN and the road homography (roadsfm.inference.Predictor.infer), model only; with
+    `compile`, the Predictor's compiled graphs (`compile_s`: their first pair, compilation included)."""
     from roadsfm.inference import ModelSpec, Predictor
 
     model, _ = build_module(overrides)
     spec = ModelSpec(height=height, width=width, camera_height=model.camera_height, frame_ids=tuple(model.frame_ids),
                      normal_prior=None)
-    predictor = Predictor(model, spec, device="cpu", precision="bf16" if precision == "bf16" else "32")
+    predictor = Predictor(model, spec, device="cpu", precision="bf16" if precision == "bf16" else "32", compile=compile)
     image = torch.rand(1, 3, height, width)
     source = torch.rand(1, 3, height, width)
     K = torch.as_tensor(kitti_like_intrinsics(width, height), dtype=torch.float32)[None]
 
     def depth_only():
         with torch.no_grad(), predictor.autocast():
-            predictor.depth(image)  # the encoder moves it to channels-last itself
+            predictor._run_depth(image)  # the encoder moves it to channels-last itself
 
     def full_pair():
         predictor.infer(image, source, K)
 
+    start = time.perf_counter()
+    full_pair()
+    compile_s = time.perf_counter() - start
     depth_s = _median_time(depth_only, steps, warmup)
     pair_s = _median_time(full_pair, steps, warmup)
     return {"height": height, "width": width, "precision": precision, "channels_last": predictor._channels_last,
+            "compile": compile, **({"compile_s": compile_s} if compile else {}),
             "depth_fps": 1 / depth_s,
             "depth_pose_ground_homography_fps": 1 / pair_s}
 
 
 PRECISIONS = ("fp32", "bf16")
+COMPILE_MODES = {"off": (False,), "on": (True,), "both": (False, True)}
 
 
 def parse_precisions(text: str) -> list[str]:
@@ -316,6 +324,8 @@ def main(argv=None) -> None:
     inf.add_argument("--steps", type=int, default=30)
     inf.add_argument("--warmup", type=int, default=5)
     inf.add_argument("--threads", type=int, default=2)
+    inf.add_argument("--compile", choices=("off", "on", "both"), default="off",
+                     help="the Predictor's compiled graphs (predict.py / evaluate.py compile=true): off, on, or both")
     sub.add_parser("render", help="synthetic world renderer frames/s").add_argument("--frames", type=int, default=20)
     sub.add_parser("eval", help="evaluation frames/s")
     args = parser.parse_args(argv)
@@ -331,8 +341,8 @@ def main(argv=None) -> None:
         torch.set_num_threads(args.threads)
         for size in args.sizes.split(","):
             width, height = (int(x) for x in size.lower().split("x"))
-            for precision in parse_precisions(args.precision):
-                result = bench_infer(height, width, precision, args.steps, args.warmup)
+            for precision, compile in itertools.product(parse_precisions(args.precision), COMPILE_MODES[args.compile]):
+                result = bench_infer(height, width, precision, args.steps, args.warmup, compile=compile)
                 print(json.dumps({k: round(v, 3) if isinstance(v, float) else v for k, v in result.items()}), flush=True)
     elif args.what == "loader":
         torch.set_num_threads(args.threads)

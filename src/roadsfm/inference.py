@@ -178,6 +178,12 @@ class ScaledDepthGraph(nn.Module):
         return self.depth(image), self.camera_height / height
 
 
+def compile_frozen(graph: nn.Module):
+    """`graph` (in eval mode, run under torch.no_grad) compiled by inductor with its parameters frozen as
+    constants: one specialisation per input shape, each compiled on its first call."""
+    return torch.compile(graph, dynamic=False, options={"freezing": True})
+
+
 # ---------------------------------------------------------------------------- predictions
 @dataclass
 class FramePrediction:
@@ -240,10 +246,13 @@ class Predictor:
         device: where the networks run (`cpu`, `cuda`, `cuda:1`, ...).
         precision: `32`, or `bf16` for the networks under autocast (geometry stays float32).
         camera_height: h_c in metres for the scale step; None: the checkpoint's.
+        compile: run the three graphs through torch.compile with their weights frozen as constants (inductor
+            folds the casts and pre-packs the convolutions): the same outputs to float rounding, faster per
+            frame after a one-off compile for each input shape (BENCHMARKS.md, "Inference").
     """
 
     def __init__(self, model, spec: ModelSpec, device: str | torch.device = "cpu", precision: str | int = "32",
-                 camera_height: float | None = None) -> None:
+                 camera_height: float | None = None, compile: bool = False) -> None:
         precision = str(precision)
         if precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
@@ -270,15 +279,20 @@ class Predictor:
         for graph in (self.depth, self.pose, self.ground):
             if graph is not None:
                 graph.to(memory_format=layout)
+        # what infer() calls: the graphs themselves (export.py traces those), or their compiled forms
+        self.compiled = bool(compile)
+        run = compile_frozen if self.compiled else (lambda graph: graph)
+        self._run_depth, self._run_pose = run(self.depth), run(self.pose)
+        self._run_ground = run(self.ground) if self.ground is not None else None
 
     @classmethod
     def from_checkpoint(cls, path: str | os.PathLike, device: str | torch.device = "cpu", precision: str | int = "32",
-                        camera_height: float | None = None) -> Predictor:
+                        camera_height: float | None = None, compile: bool = False) -> Predictor:
         model, spec = load_model(path, device)
         if spec.size is None:
             raise ValueError(f"checkpoint {path} does not record its working resolution (written before checkpoints "
                              "carried it): build the Predictor from load_model's model with ModelSpec(height=, width=, ...)")
-        return cls(model, spec, device, precision, camera_height)
+        return cls(model, spec, device, precision, camera_height, compile)
 
     @property
     def size(self) -> tuple[int, int]:
@@ -311,11 +325,11 @@ class Predictor:
         target = self._layout(target)
         out: dict = {"normal": None, "height": None, "s_T_t": None, "H": None}
         with self.autocast():
-            out["raw_depth"] = self.depth(target)
-            if self.ground is not None:
-                out["normal"], out["height"] = self.ground(target)
+            out["raw_depth"] = self._run_depth(target)
+            if self._run_ground is not None:
+                out["normal"], out["height"] = self._run_ground(target)
             if source is not None:
-                out["s_T_t"] = self.pose(self._layout(source), target)
+                out["s_T_t"] = self._run_pose(self._layout(source), target)
         if out["height"] is not None:
             out["depth"] = out["raw_depth"] * (self.camera_height / out["height"]).view(-1, 1, 1, 1)
         else:

@@ -87,7 +87,8 @@ def load_predictor(cfg: DictConfig, ckpt_path: str, explicit: set[str]) -> Predi
                 OmegaConf.update(cfg, key, getattr(spec, field))
     spec = dataclasses.replace(spec, height=int(cfg.data.height), width=int(cfg.data.width))
     height = float(cfg.camera_height) if "camera_height" in explicit else None
-    return Predictor(model, spec, device=cfg.device, precision=str(cfg.precision), camera_height=height)
+    return Predictor(model, spec, device=cfg.device, precision=str(cfg.precision), camera_height=height,
+                     compile=bool(cfg.get("compile", False)))
 
 
 # ---------------------------------------------------------------------------- sequence pass
