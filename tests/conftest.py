@@ -15,6 +15,16 @@ torch.set_num_threads(int(os.environ.get("ROADSFM_TEST_THREADS", "2")))
 from pathlib import Path  # noqa: E402
 
 
+@pytest.fixture(scope="module")
+def one_thread():
+    """One intra-op thread for a module (`pytestmark = pytest.mark.usefixtures("one_thread")`): tiny networks
+    run no faster on two, and far slower on a shared, busy machine."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
 @pytest.fixture(scope="session")
 def tiny_world(tmp_path_factory) -> Path:
     """The `tiny` synthetic world (160x64, a few short sequences), generated once per test session."""

@@ -10,12 +10,7 @@ from roadsfm.models import DepthNet
 from roadsfm.models.activations import ELU, elu_from_exp
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def _inputs(dtype=torch.float32, channels_last=False):

@@ -14,13 +14,7 @@ from roadsfm.models.ground import ANGLE_RESIDUAL_SCALE, HEIGHT_RESIDUAL_SCALE, g
 H, W = 64, 128
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """One intra-op thread: these tiny networks run no faster on two, and far slower on a shared, busy machine."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 @pytest.fixture
