@@ -324,7 +324,7 @@ def main(argv=None) -> None:
     inf.add_argument("--steps", type=int, default=30)
     inf.add_argument("--warmup", type=int, default=5)
     inf.add_argument("--threads", type=int, default=2)
-    inf.add_argument("--compile", choices=("off", "on", "both"), default="off",
+    inf.add_argument("--compile", choices=tuple(COMPILE_MODES), default="off",
                      help="the Predictor's compiled graphs (predict.py / evaluate.py compile=true): off, on, or both")
     sub.add_parser("render", help="synthetic world renderer frames/s").add_argument("--frames", type=int, default=20)
     sub.add_parser("eval", help="evaluation frames/s")
