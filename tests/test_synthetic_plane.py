@@ -110,8 +110,10 @@ def test_a_heave_that_would_put_the_camera_under_the_road_is_refused():
 
 
 @pytest.mark.parametrize(("args", "flag"), [(["--mount-roll-deg", "15"], "--mount-roll-deg"),
-                                            (["--height-amplitude-m", "2"], "--height-amplitude-m")])
-def test_cli_plane_flags_out_of_range_name_the_flag(tmp_path, args, flag):
+                                            (["--height-amplitude-m", "2"], "--height-amplitude-m"),
+                                            (["--curve-radius-m", "5", "50"], "--curve-radius-m"),
+                                            (["--start-in-curve", "2"], "--start-in-curve")])
+def test_cli_plane_and_layout_flags_out_of_range_name_the_flag(tmp_path, args, flag):
     cmd = [sys.executable, "-m", "roadsfm.data.synthetic", "--out", str(tmp_path / "x"), "--quiet", *args]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and flag in r.stderr

@@ -215,7 +215,8 @@ def check_generator_version(path: Path) -> int:
 
     Every version's GT (depth, poses, planes_2.txt) is exact for its own images, so older worlds read as
     before (version 1: a level camera at exactly the nominal height, which makes the calibrated prior
-    exact); a world from a newer generator than this code is refused rather than read wrongly.
+    exact; version 2: the older road layout, synthetic.config.LEGACY_LAYOUT); a world from a newer
+    generator than this code is refused rather than read wrongly.
     """
     from .synthetic.config import GENERATOR_VERSION
 
@@ -232,8 +233,10 @@ def check_generator_version(path: Path) -> int:
             f"{GENERATOR_VERSION}): update roadsfm or regenerate it with `python -m roadsfm.data.synthetic --out {path}`"
         )
     if version < GENERATOR_VERSION:
-        log.info("%s: a world of generator version %d (level camera, no mounting offset); its GT is read as before; "
-                 "regenerate it for the current road-plane model", path, version)
+        was = {1: "a level camera at the nominal height, no mounting offset, the version-2 road layout",
+               2: "straights of 40-180 m and gentle curves, fewer turns than KITTI"}.get(version, "an older model")
+        log.info("%s: a world of generator version %d (%s); its GT is read as before; regenerate it for the current "
+                 "road-plane model and road layout", path, version, was)
     return version
 
 

@@ -20,6 +20,15 @@ PLANE_FLAGS = (
     ("roll-per-lateral-accel-deg", "deg per m/s^2", "outward roll in turns"),
 )
 
+# (flag, nargs, help) of the road layout's options (WorldConfig fields with dashes; defaults: KITTI-like turning).
+LAYOUT_FLAGS = (
+    ("straight-length-m", 2, "range LOW HIGH of a straight's length (m)"),
+    ("curve-radius-m", 2, "range LOW HIGH of a curve's radius (m, LOW >= 15)"),
+    ("curve-angle-deg", 2, "range LOW HIGH of the heading change along one curve (deg)"),
+    ("start-in-curve", None, "probability that a drive begins in a curve"),
+    ("max-lateral-accel", None, "the driver slows to keep v^2 / R at most this (m/s^2; 0: speeds ignore the road)"),
+)
+
 
 def _split_counts(n: int, frames: int) -> dict:
     """N sequences of `frames` frames: the last one is test, the one before val, the rest train
@@ -46,6 +55,10 @@ def build_parser() -> argparse.ArgumentParser:
     plane = p.add_argument_group("road plane in the camera frame (defaults: KITTI's, see METHOD.md)")
     for flag, unit, what in PLANE_FLAGS:
         plane.add_argument(f"--{flag}", type=float, default=None, help=f"{what} ({unit})")
+    layout = p.add_argument_group("road layout (defaults: KITTI-like turning, see WorldConfig)")
+    for flag, nargs, what in LAYOUT_FLAGS:
+        layout.add_argument(f"--{flag}", type=float, nargs=nargs, default=None, metavar=("LOW", "HIGH") if nargs else None,
+                            help=what)
     p.add_argument("--supersample", type=int, default=None, help="anti-aliasing samples per axis, 1..4 (default 2)")
     p.add_argument("--no-lidar", action="store_true", help="skip the velodyne scans")
     p.add_argument("--threads", type=int, default=None, help="torch threads a renderer (default 1)")
@@ -71,11 +84,13 @@ def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
             parser.error(f"--frames must be >= 3, got {frames}")
         changes.update(_split_counts(n, frames))
     keys = ["width", "height", "seed", "camera_height", "supersample", "threads", "workers"]
-    keys += [flag.replace("-", "_") for flag, _, _ in PLANE_FLAGS]
+    keys += [flag.replace("-", "_") for flag, _, _ in PLANE_FLAGS + LAYOUT_FLAGS]
     for key in keys:
         value = getattr(args, key)
         if value is not None:
-            changes[key] = value
+            changes[key] = tuple(value) if isinstance(value, list) else value
+    if changes.get("max_lateral_accel") == 0:
+        changes["max_lateral_accel"] = None
     if args.no_lidar:
         changes["lidar"] = False
     if changes and not args.preset:
@@ -85,7 +100,7 @@ def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
     except ValueError as err:
         # WorldConfig names the field; map it to the option a user typed.
         msg = str(err)
-        for key in ["camera_height"] + [flag.replace("-", "_") for flag, _, _ in PLANE_FLAGS]:
+        for key in ["camera_height"] + [flag.replace("-", "_") for flag, _, _ in PLANE_FLAGS + LAYOUT_FLAGS]:
             msg = msg.replace(key, "--" + key.replace("_", "-"))
         for key in ("width", "height", "supersample", "frames"):
             msg = msg.replace(f"{key} must", f"--{key} must")

@@ -22,7 +22,15 @@ FRAME_RATE_HZ = 10.0
 KITTI_MOUNT_PITCH_DEG = 0.07
 KITTI_MOUNT_ROLL_DEG = 0.87
 # What the generator writes; world.json records it. Version 1 (no field) had a level camera.
-GENERATOR_VERSION = 2
+# 3: the road layout (shorter straights, tighter curves taken slower, drives that may start in a curve);
+# 2: the camera's mounting and body motion tilt the road plane; 1: a level camera at the nominal height.
+GENERATOR_VERSION = 3
+# The road layout before version 3, which world.json files of versions 1 and 2 do not record: straights
+# of 40-180 m, arcs of 40-160 m radius turning 20-80 deg, every drive starting on a straight.
+LEGACY_LAYOUT = {"straight_length_m": (40.0, 180.0), "curve_radius_m": (40.0, 160.0), "curve_angle_deg": (20.0, 80.0),
+                 "start_in_curve": 0.0, "max_lateral_accel": None}
+MIN_CURVE_RADIUS_M = 15.0  # tighter arcs would fold the kerbside objects' placement onto itself
+MAX_CURVE_ANGLE_DEG = 70.0 * 2  # an arc may turn at most this much (the heading is kept within +-70 deg anyway)
 # Bounds of the plane model's flags (a camera tilted further is no driving car's).
 MAX_MOUNT_DEG = 10.0
 MAX_AMPLITUDE_DEG = 5.0
@@ -80,6 +88,18 @@ class WorldConfig:
     pitch_per_accel_deg: float = 0.25  # deg per m/s^2 of longitudinal acceleration
     roll_per_lateral_accel_deg: float = 0.5  # deg per m/s^2 of lateral acceleration
     moving_vehicles_per_km: float = 12.0
+    # Road layout: a chain of straights and circular arcs, alternating (scene.make_road). KITTI's odometry drives
+    # turn: over GT sequences 00-10 the per-frame yaw of moving pairs has an sd of 1.0 deg, and 27 % of them turn
+    # by more than 0.5 deg, 18 % by more than 1 deg. Version 2's layout (LEGACY_LAYOUT) gave the default world's
+    # training drives 0.27 deg, 7 % and 2 %, with six of its ten drives straight, and its Pose-CNN learnt a fifth
+    # of the yaw; these defaults give 0.59-0.82 deg, 34-43 % and 11-24 % over four seeds (BENCHMARKS.md, issue 9 D).
+    straight_length_m: tuple[float, float] = (15.0, 100.0)  # range of a straight's length, m
+    curve_radius_m: tuple[float, float] = (15.0, 80.0)  # range of an arc's radius, m (>= MIN_CURVE_RADIUS_M)
+    curve_angle_deg: tuple[float, float] = (20.0, 80.0)  # range of the heading change along one arc, deg
+    start_in_curve: float = 0.5  # probability that a drive's road begins with an arc rather than a straight
+    # The driver slows for curves: speed at most sqrt(a R) on an arc of radius R, braking and pulling away at the
+    # speed profile's 4 m/s^2 (trajectory.curve_speed_limit); None: speeds ignore the road (version 2).
+    max_lateral_accel: float | None = 3.0  # m/s^2; a comfortable 0.3 g
     max_render_distance: float = 160.0  # objects beyond this are culled; the ground goes on
     max_depth: float = 200.0  # depth PNG pixels beyond this are written as 0 (no depth)
     raw_date: str = "2011_01_01"  # KITTI-raw-like date folder of the synthetic drives
@@ -116,6 +136,19 @@ class WorldConfig:
                 f"height_amplitude_m={self.height_amplitude_m} with camera_height={self.camera_height} would put the "
                 "camera within 0.3 m of the road (or under it): lower height_amplitude_m or raise camera_height"
             )
+        for key, low in (("straight_length_m", 1.0), ("curve_radius_m", MIN_CURVE_RADIUS_M), ("curve_angle_deg", 1.0)):
+            value = getattr(self, key)
+            if not (isinstance(value, (tuple, list)) and len(value) == 2
+                    and all(isinstance(v, (int, float)) and math.isfinite(v) for v in value)
+                    and low <= value[0] <= value[1]):
+                raise ValueError(f"{key} must be a range (low, high) with {low:g} <= low <= high, got {value!r}")
+        if self.curve_angle_deg[1] > MAX_CURVE_ANGLE_DEG:
+            raise ValueError(f"curve_angle_deg must not exceed {MAX_CURVE_ANGLE_DEG:g} deg, got {self.curve_angle_deg!r}")
+        if not (isinstance(self.start_in_curve, (int, float)) and 0.0 <= self.start_in_curve <= 1.0):
+            raise ValueError(f"start_in_curve must be a probability in [0, 1], got {self.start_in_curve!r}")
+        if self.max_lateral_accel is not None and not (
+                isinstance(self.max_lateral_accel, (int, float)) and math.isfinite(self.max_lateral_accel) and self.max_lateral_accel > 0):
+            raise ValueError(f"max_lateral_accel must be > 0 m/s^2 or None, got {self.max_lateral_accel!r}")
         if not 0 < self.speed_min <= self.speed_max:
             raise ValueError(f"need 0 < speed_min <= speed_max, got {self.speed_min}, {self.speed_max}")
         frames = self.all_frames
@@ -165,16 +198,20 @@ class WorldConfig:
         d.pop("extra")
         for key in ("train_frames", "val_frames", "test_frames"):
             d[key] = [int(n) for n in d[key]]
+        for key in ("straight_length_m", "curve_radius_m", "curve_angle_deg"):
+            d[key] = [float(v) for v in d[key]]
         d["lidar_splits"] = list(d["lidar_splits"])
         return d
 
     @classmethod
     def from_dict(cls, values: dict) -> "WorldConfig":
-        """The config whose `to_dict` is `values` (world.json's `config`)."""
+        """The config whose `to_dict` is `values` (world.json's `config`). A config without the road layout's
+        keys (generator versions 1 and 2) gets the layout those versions drew its roads with (LEGACY_LAYOUT)."""
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(values) - known)
         if unknown:
             raise ValueError(f"unknown world config keys {unknown}")
+        values = {**LEGACY_LAYOUT, **values} if not set(LEGACY_LAYOUT) & set(values) else values
         return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
 
     def short_hash(self) -> str:
@@ -190,8 +227,8 @@ def preset(name: str) -> WorldConfig:
     """Named worlds.
 
     - "default": 640x192, 10 training sequences of 120 frames, a validation sequence of 150 and a
-      1000-frame test sequence whose path (907 m) exceeds 800 m, the longest KITTI odometry segment;
-      2350 frames, a few minutes on 2 cores (docs/bench/synthetic.md).
+      1200-frame test sequence whose path (935 m) exceeds 800 m, the longest KITTI odometry segment;
+      2550 frames, a few minutes on 2 cores (docs/bench/synthetic.md).
     - "tiny": 160x64, three short sequences, for tests (seconds).
     """
     if name == "default":
@@ -201,7 +238,7 @@ def preset(name: str) -> WorldConfig:
             height=192,
             train_frames=(120,) * 10,  # ten roads rather than six longer ones: variety for new roads
             val_frames=(150,),
-            test_frames=(1000,),  # 907 m: the KITTI odometry metric needs segments up to 800 m
+            test_frames=(1200,),  # 935 m (slower in curves than version 2): the KITTI odometry metric needs segments up to 800 m
             seed=2024,
             workers=2,
         )

@@ -139,9 +139,15 @@ class Road:
         return best_s, best_d
 
 
-def make_road(rng: np.random.Generator, min_length: float) -> Road:
+def make_road(rng: np.random.Generator, min_length: float, straight_length_m=(40.0, 180.0), curve_radius_m=(40.0, 160.0),
+              curve_angle_deg=(20.0, 80.0), start_in_curve: float = 0.0) -> Road:
     """A random chain of straights and arcs at least `min_length` long, heading kept within +-70 deg of +x
-    so the road never comes back near itself (objects of one stretch cannot stand on another)."""
+    so the road never comes back near itself (objects of one stretch cannot stand on another).
+
+    Straights and arcs alternate; their lengths, radii and turns are drawn uniformly from the ranges
+    (WorldConfig's road layout), and the chain begins with an arc with probability start_in_curve.
+    The defaults are generator version 2's layout; with start_in_curve 0 no extra number is drawn, so
+    a version-2 world's roads come out the same."""
     n_lanes = int(rng.choice([2, 2, 3]))
     if n_lanes == 2:
         parking = [(False, False), (True, True), (True, False)][int(rng.integers(3))]
@@ -151,13 +157,13 @@ def make_road(rng: np.random.Generator, min_length: float) -> Road:
     x = y = s = 0.0
     h = float(rng.uniform(-0.3, 0.3))
     limit = math.radians(70)
-    straight = True
+    straight = not (start_in_curve > 0 and rng.random() < start_in_curve)
     while s < min_length + 200.0:  # margin: the first and last metres are never driven
         if straight:
-            length, k = float(rng.uniform(40, 180)), 0.0
+            length, k = float(rng.uniform(*straight_length_m)), 0.0
         else:
-            radius = float(rng.uniform(40, 160))
-            turn = math.radians(float(rng.uniform(20, 80)))
+            radius = float(rng.uniform(*curve_radius_m))
+            turn = math.radians(float(rng.uniform(*curve_angle_deg)))
             sign = 1.0 if rng.random() < 0.5 else -1.0
             if abs(h + sign * turn) > limit:
                 sign = -sign

@@ -11,6 +11,7 @@ from .config import FRAME_RATE_HZ
 from .scene import CAR_COLOURS, LANE_WIDTH, Objects, Road, _Builder, add_car
 
 START_MARGIN = 30.0  # m of road behind the first frame, so nothing starts at the road's end
+SPEED_CHANGE = 0.04  # m/frame^2: the most a drive's speed changes from one frame to the next (4 m/s^2 at 10 Hz)
 
 
 def speed_profile(rng: np.random.Generator, n_frames: int, v_min: float, v_max: float, stops_per_km: float) -> np.ndarray:
@@ -19,7 +20,7 @@ def speed_profile(rng: np.random.Generator, n_frames: int, v_min: float, v_max: 
     Cruise speeds are drawn in [v_min, v_max] and changed smoothly (at most 0.04 m/frame^2,
     about 4 m/s^2 at 10 Hz); a stop brakes to 0, waits 5-15 frames and pulls away.
     """
-    accel = 0.04
+    accel = SPEED_CHANGE
     v = float(rng.uniform(v_min, v_max))
     target = v
     out = np.zeros(n_frames)
@@ -49,6 +50,54 @@ def speed_profile(rng: np.random.Generator, n_frames: int, v_min: float, v_max: 
                 next_stop = travelled + float(rng.exponential(1000.0 / stops_per_km))
         out[f] = v
         travelled += v
+    return out
+
+
+def _lane_curvature(road: Road, s: np.ndarray) -> np.ndarray:
+    """Curvature (n,) of the ego lane (the centreline's circle of radius 1/k - d) at arc lengths s (n,)."""
+    k = road.curvature_at(s)
+    return k / np.maximum(1.0 - k * road.ego_offset(), 1e-3)
+
+
+def lane_positions(road: Road, step: np.ndarray) -> np.ndarray:
+    """Centreline arc lengths (n,) of a car that travels step (n,) m/frame along the ego lane from START_MARGIN:
+    on an arc the lane at offset d runs (1 - k d) m for each metre of the centreline."""
+    d = road.ego_offset()
+    ends = road.s0 + road.length
+    s = np.empty(len(step))
+    at = START_MARGIN
+    for i, lane in enumerate(step):
+        while lane > 0:  # segment by segment: a step may cross from an arc onto a straight
+            seg = min(int(np.searchsorted(road.s0, at, side="right")) - 1, len(ends) - 1)
+            rate = max(1.0 - float(road.curvature[seg]) * d, 1e-3)  # lane metres per centreline metre
+            room = ends[seg] - at if seg < len(ends) - 1 else np.inf
+            if lane <= room * rate:
+                at += lane / rate
+                break
+            at, lane = ends[seg], lane - room * rate
+        s[i] = at
+    return s
+
+
+def curve_speed_limit(road: Road, step: np.ndarray, max_lateral_accel: float, max_iterations: int = 50) -> np.ndarray:
+    """The lane speeds `step` (n,) m/frame slowed so that v^2 |k| <= max_lateral_accel (m/s^2) on the ego lane,
+    braking before a curve and pulling away after it by at most SPEED_CHANGE a frame (the profile's own limit).
+
+    Where the car is depends on its speed, so the cap at the car's positions is applied again until they
+    satisfy it (each pass keeps every cap met before, so the speeds only fall, and settle within a few
+    passes; at most max_iterations). Entry 0 stays as it is (no frame before it)."""
+    out = step.astype(np.float64).copy()
+    for _ in range(max_iterations):
+        cap = np.sqrt(max_lateral_accel / np.maximum(np.abs(_lane_curvature(road, lane_positions(road, out))), 1e-9))
+        cap /= FRAME_RATE_HZ
+        if np.all(out[1:] <= cap[1:] * (1.0 + 1e-6)):
+            break
+        out = np.minimum(out, cap)
+        for i in range(len(out) - 2, 0, -1):  # brake in time for the cap ahead
+            out[i] = min(out[i], out[i + 1] + SPEED_CHANGE)
+        for i in range(2, len(out)):  # and pull away no faster than the profile would
+            out[i] = min(out[i], out[i - 1] + SPEED_CHANGE)
+    out[0] = step[0]
     return out
 
 
@@ -98,13 +147,15 @@ def make_trajectory(road: Road, rng: np.random.Generator, n_frames: int, cfg) ->
     """Drive the rightmost lane with a random speed profile; the camera's mounting and the suspension
     (braking, turning, roughness) tilt the road plane in the camera frame (body_tilts_deg)."""
     step = speed_profile(rng, n_frames, cfg.speed_min, cfg.speed_max, cfg.stops_per_km)
-    s = START_MARGIN + np.cumsum(step)
+    if cfg.max_lateral_accel is None:  # version 2: the profile's speeds are the centreline's
+        s = START_MARGIN + np.cumsum(step)
+    else:  # they are the car's own, along its lane, slowed for curves
+        step = curve_speed_limit(road, step, cfg.max_lateral_accel)
+        s = lane_positions(road, step)
     if s[-1] > road.total_length - 60.0:
         raise ValueError(f"road of {road.total_length:.0f} m too short for a {s[-1]:.0f} m drive")
     x, y, th = road.point_at(s, np.full(n_frames, road.ego_offset()))
-    # The ego lane's curvature: the centreline's, on the circle of radius 1/k - d.
-    k = road.curvature_at(s)
-    k_lane = k / np.maximum(1.0 - k * road.ego_offset(), 1e-3)
+    k_lane = _lane_curvature(road, s)
     pitch_deg, roll_deg = body_tilts_deg(rng, step, k_lane, cfg)
     # The camera rotation world_R_cam = base R_x(a) R_z(b) gives the normal R^T e_z = (-sin b cos a,
     # -cos b cos a, sin a): pitch a, roll -b.

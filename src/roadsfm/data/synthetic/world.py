@@ -58,7 +58,8 @@ class SequenceWorld:
         self.n_frames = n_frames
         rng = np.random.default_rng([config.seed, index, 0xD15C])
         # Enough road for the fastest possible drive plus margins.
-        self.road: Road = make_road(rng, 40.0 + n_frames * config.speed_max)
+        self.road: Road = make_road(rng, 40.0 + n_frames * config.speed_max, config.straight_length_m, config.curve_radius_m,
+                                    config.curve_angle_deg, config.start_in_curve)
         self.sidewalk_width = float(rng.uniform(2.0, 3.5))
         self.static: Objects = make_objects(self.road, rng)
         self.textures = Textures(rng)
