@@ -15,6 +15,7 @@ from train_helpers import compose_config, tiny_overrides
 
 import hydra
 from roadsfm.evaluation.diagnose import (
+    frame_yaw_deg,
     main,
     mixed_pose,
     tilt_landscape,
@@ -22,6 +23,7 @@ from roadsfm.evaluation.diagnose import (
     plane_diagnosis,
     road_ahead_pitch_deg,
     rotation_errors_deg,
+    yaw_statistics,
 )
 from roadsfm.evaluation.ground import normal_tilts_deg
 
@@ -183,6 +185,39 @@ def test_trajectory_command_measures_kitti_ground_truth(tmp_path, capsys):
     assert result["frames"] == 265
     assert result["std_deg"] == pytest.approx(0.228, abs=0.002)
     assert "road-ahead pitch" in capsys.readouterr().out
+
+
+def circle_drive(radius: float, steps: np.ndarray) -> np.ndarray:
+    """Camera-to-world poses (N, 4, 4), KITTI's world (y down), turning right on a circle of `radius` metres
+    by steps (N,) metres a frame (entry 0 ignored), the camera looking along the path."""
+    arc = np.cumsum(np.concatenate([[0.0], steps[1:]]))
+    T = np.tile(np.eye(4), (len(arc), 1, 1))
+    for i, a in enumerate(arc / radius):  # heading, turned right about the camera's y axis
+        c, s = math.cos(a), math.sin(a)
+        T[i, :3, :3] = [[c, 0, s], [0, 1, 0], [-s, 0, c]]
+        T[i, :3, 3] = [radius * (1 - c), 0.0, radius * s]
+    return T
+
+
+def test_frame_yaw_is_the_turn_between_moving_frames():
+    steps = np.array([0.0, 1.0, 1.0, 0.0, 0.0, 0.5, 1.5])  # two frames at a standstill
+    yaw = frame_yaw_deg(circle_drive(40.0, steps))
+    np.testing.assert_allclose(yaw, np.degrees(np.array([1.0, 1.0, 0.5, 1.5]) / 40.0), atol=1e-9)  # right: positive
+    assert yaw_statistics(yaw) == {"pairs": 4, "std_deg": round(float(yaw.std()), 3), "share_above_0.1_deg": 1.0,
+                                   "share_above_0.5_deg": 1.0, "share_above_1_deg": 0.75}  # 1.43, 1.43, 0.72, 2.15 deg
+    np.testing.assert_allclose(frame_yaw_deg(kitti_like_drive(np.zeros(10))), 0.0, atol=1e-12)
+
+
+def test_trajectory_command_measures_how_much_kitti_turns(tmp_path):
+    out = tmp_path / "yaw.json"
+    files = [str(KITTI_GT / f"{seq}.txt") for seq in ("04", "09", "10")]
+    assert main(["trajectory", *files, "--out", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert result[files[0]]["yaw"]["std_deg"] < 0.05  # 04: a straight road
+    assert result[files[1]]["yaw"]["share_above_0.5_deg"] == pytest.approx(0.448, abs=0.002)  # 09: a winding drive
+    pooled = np.concatenate([frame_yaw_deg(np.loadtxt(f).reshape(-1, 3, 4)) for f in files])
+    assert result["all"]["yaw"] == yaw_statistics(pooled)
+    assert result["all"]["yaw"]["pairs"] == sum(result[f]["yaw"]["pairs"] for f in files)
 
 
 def test_trajectory_command_names_a_bad_poses_file(tmp_path, capsys):

@@ -5,7 +5,8 @@ optimum off the true plane, and how much the plane in the camera frame varies al
 with GT poses and planes (the synthetic world), prints the Pose-CNN's errors, the Ground-CNN's offsets and the
 homography loss over pitch (or roll) offsets of the true plane under the true pose, the predicted pose, and
 mixes of the two (one error at a time). `... trajectory POSES.txt ...` prints the pitch of the road ahead in the camera frame along
-KITTI-format trajectories (KITTI's GT or a synthetic world's), the spread a Ground-CNN has to track.
+KITTI-format trajectories (KITTI's GT or a synthetic world's), the spread a Ground-CNN has to track, and how
+much the drives turn (the per-frame yaw a Pose-CNN has to learn).
 `... homography CKPT [overrides]` splits a checkpoint's road homography error on evaluate.py's synthetic
 test sequences into its plane, rotation and translation parts (homography_error_budget).
 `... readout CKPT --fit WORLD --test WORLD [WORLD ...]` asks how well the Ground-CNN's pooled features carry
@@ -337,6 +338,37 @@ def road_ahead_pitch_deg(world_T_cam: np.ndarray, ahead_m: tuple[float, float] =
     return out
 
 
+# A frame pair counts as moving when the camera travels more than this (m): a car waiting at a light turns nothing.
+MOVING_STEP_M = 0.2
+YAW_THRESHOLDS_DEG = (0.1, 0.5, 1.0)
+
+
+def frame_yaw_deg(world_T_cam: np.ndarray, min_step_m: float = MOVING_STEP_M) -> np.ndarray:
+    """Yaw (M,) in degrees between consecutive frames that move more than min_step_m: the rotation of camera
+    i + 1 against camera i about camera i's y axis (positive turning right, camera y down).
+
+    world_T_cam: (N, 4, 4) or (N, 3, 4) camera-to-world poses (a KITTI pose file)."""
+    T = np.asarray(world_T_cam, dtype=np.float64)
+    if T.ndim != 3 or T.shape[1:] not in ((4, 4), (3, 4)):
+        raise ValueError(f"world_T_cam must have shape (N, 4, 4) or (N, 3, 4), got {T.shape}")
+    R = T[:, :3, :3]
+    rel = np.einsum("nji,njk->nik", R[:-1], R[1:])  # R_i^T R_{i+1}
+    yaw = np.degrees(np.arctan2(rel[:, 0, 2], rel[:, 2, 2]))
+    return yaw[np.linalg.norm(np.diff(T[:, :3, 3], axis=0), axis=1) > min_step_m]
+
+
+def yaw_statistics(yaws: np.ndarray, thresholds_deg: Sequence[float] = YAW_THRESHOLDS_DEG) -> dict:
+    """How much a set of drives turns: per-frame yaw sd and the share of moving pairs turning by more than
+    each threshold (KITTI odometry GT 00-10: sd 1.0 deg; 60 / 27 / 18 % beyond 0.1 / 0.5 / 1 deg)."""
+    y = np.asarray(yaws, dtype=np.float64)
+    if len(y) == 0:
+        return {"pairs": 0}
+    out = {"pairs": int(len(y)), "std_deg": round(float(y.std()), 3)}
+    for t in thresholds_deg:
+        out[f"share_above_{t:g}_deg"] = round(float((np.abs(y) > t).mean()), 3)
+    return out
+
+
 def plane_statistics(normals: Sequence[np.ndarray], prior: Sequence[float] = (0.0, -1.0, 0.0)) -> dict:
     """How far GT road normals (one (N_i, 3) array a sequence) lie from a fixed prior normal, and how
     they tilt (evaluation.ground.normal_tilts_deg): the prior's mean angle error over all frames, mean
@@ -461,7 +493,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--offsets", type=float, nargs="+", default=list(DEFAULT_OFFSETS_DEG), help="tilt offsets, degrees")
     p.add_argument("--sources", nargs="+", default=list(POSE_SOURCES), choices=POSE_SOURCES)
     p.add_argument("--out", type=Path, help="also write the result as JSON here")
-    t = sub.add_parser("trajectory", help="pitch of the road ahead along KITTI-format pose files")
+    t = sub.add_parser("trajectory", help="pitch of the road ahead and per-frame yaw along KITTI-format pose files")
     t.add_argument("poses", nargs="+", type=Path, help="KITTI pose files (12 numbers a line)")
     t.add_argument("--ahead", type=float, nargs=2, default=list(ROAD_AHEAD_M), metavar=("NEAR", "FAR"))
     t.add_argument("--out", type=Path, help="also write the result as JSON here")
@@ -523,7 +555,7 @@ def main(argv: list[str] | None = None) -> int:
         result = _run_plane(args, parser)
         print(_format_plane(result))
     else:
-        result = {}
+        result, yaws = {}, []
         for path in args.poses:
             if not path.is_file():
                 parser.error(f"poses file {path} does not exist")
@@ -531,8 +563,13 @@ def main(argv: list[str] | None = None) -> int:
                 poses, _, _ = read_pose_file(path)
             except ValueError as err:  # PoseFileError: names the file and line
                 parser.error(str(err))
-            result[str(path)] = _spread(road_ahead_pitch_deg(poses, tuple(args.ahead)))
-            print(f"{path}: road-ahead pitch {result[str(path)]}")
+            pitch = _spread(road_ahead_pitch_deg(poses, tuple(args.ahead)))
+            yaws.append(frame_yaw_deg(poses))
+            result[str(path)] = {**pitch, "yaw": yaw_statistics(yaws[-1])}
+            print(f"{path}: road-ahead pitch {pitch}; yaw {result[str(path)]['yaw']}")
+        if len(yaws) > 1:
+            result["all"] = {"yaw": yaw_statistics(np.concatenate(yaws))}
+            print(f"all {len(yaws)} files: yaw {result['all']['yaw']}")
     if args.out is not None:
         atomic_write_text(args.out, json.dumps(result, indent=2))
     return 0
