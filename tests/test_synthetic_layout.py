@@ -91,7 +91,7 @@ def test_the_legacy_layout_draws_version_2s_roads_and_drives():
     road = make_road(np.random.default_rng([7, 0, 0xD15C]), 200.0)
     np.testing.assert_allclose(road.length, [82.8959, 163.8297, 114.5207, 81.01], atol=1e-4)
     np.testing.assert_allclose(road.curvature, [0.0, -0.007788, 0.0, 0.011036], atol=1e-6)
-    trajectory = SequenceWorld(preset("tiny").replace(**LEGACY_LAYOUT), 0, 12).trajectory
+    trajectory = SequenceWorld(preset("tiny"), 0, 12).trajectory
     np.testing.assert_allclose(trajectory.world_T_cam[-1, :3, 3], [42.56208, 5.747894, 1.643143], atol=1e-6)
     np.testing.assert_allclose(trajectory.normal[-1], [0.02834726, -0.99949991, -0.01401331], atol=1e-8)
 
@@ -107,6 +107,7 @@ def test_layout_options_out_of_range_name_the_field(field, value):
 
 
 def test_world_json_records_the_road_layout(tiny_world):
-    config = json.loads((tiny_world / "world.json").read_text())["config"]
-    assert config["curve_radius_m"] == list(WorldConfig().curve_radius_m)
-    assert config["max_lateral_accel"] == WorldConfig().max_lateral_accel and "start_in_curve" in config
+    config = json.loads((tiny_world / "world.json").read_text())["config"]  # the tiny preset keeps version 2's layout
+    assert config["curve_radius_m"] == list(LEGACY_LAYOUT["curve_radius_m"]) and config["max_lateral_accel"] is None
+    assert WorldConfig.from_dict(config) == preset("tiny")
+    assert WorldConfig().to_dict()["curve_radius_m"] == [15.0, 80.0] and "start_in_curve" in config

@@ -229,7 +229,7 @@ def preset(name: str) -> WorldConfig:
     - "default": 640x192, 10 training sequences of 120 frames, a validation sequence of 150 and a
       1200-frame test sequence whose path (935 m) exceeds 800 m, the longest KITTI odometry segment;
       2550 frames, a few minutes on 2 cores (docs/bench/synthetic.md).
-    - "tiny": 160x64, three short sequences, for tests (seconds).
+    - "tiny": 160x64, three short sequences, for tests (seconds), on version 2's road layout.
     """
     if name == "default":
         return WorldConfig(
@@ -253,5 +253,6 @@ def preset(name: str) -> WorldConfig:
             seed=7,
             lidar_splits=("train", "val", "test"),
             lidar_azimuth_step_deg=0.4,
+            **LEGACY_LAYOUT,  # the version-2 road layout: the tests' pinned figures are measured on these drives
         )
     raise ValueError(f"unknown preset {name!r}; known presets: 'default', 'tiny'")
