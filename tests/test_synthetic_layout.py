@@ -12,16 +12,10 @@ from roadsfm.data.synthetic.config import FRAME_RATE_HZ, LEGACY_LAYOUT, WorldCon
 from roadsfm.data.synthetic.scene import make_road
 from roadsfm.data.synthetic.trajectory import SPEED_CHANGE, curve_speed_limit
 from roadsfm.data.synthetic.world import SequenceWorld
+from roadsfm.evaluation.diagnose import frame_yaw_deg
 
 # Seeds no config uses: the figures must hold for new roads.
 SEEDS = (101, 5150)
-
-
-def _yaw_deg(world_T_cam: np.ndarray) -> np.ndarray:
-    """Per-frame yaw (n - 1,) in degrees of consecutive camera poses, about the camera's y axis."""
-    R = world_T_cam[:, :3, :3]
-    rel = np.einsum("nji,njk->nik", R[:-1], R[1:])
-    return np.degrees(np.arctan2(rel[:, 0, 2], rel[:, 2, 2]))
 
 
 def _training_drives(seed: int, **changes):
@@ -34,9 +28,7 @@ def test_the_default_worlds_training_drives_turn_like_kittis(seed):
     _, drives = _training_drives(seed)
     yaws = []
     for world in drives:
-        T = world.trajectory.world_T_cam
-        moving = np.linalg.norm(np.diff(T[:, :3, 3], axis=0), axis=1) > 0.2
-        yaws.append(_yaw_deg(T)[moving])
+        yaws.append(frame_yaw_deg(world.trajectory.world_T_cam))  # the moving pairs, as for KITTI
     yaw = np.concatenate(yaws)
     # KITTI odometry GT 00-10: sd 1.0 deg, 27 % of moving pairs turn by more than 0.5 deg, 18 % by more than 1 deg
     assert yaw.std() >= 0.5
@@ -47,7 +39,7 @@ def test_the_default_worlds_training_drives_turn_like_kittis(seed):
 def test_the_legacy_layout_turns_less_than_the_default():
     def yaw_sd(**changes):
         _, drives = _training_drives(SEEDS[0], **changes)
-        return np.concatenate([_yaw_deg(w.trajectory.world_T_cam) for w in drives]).std()
+        return np.concatenate([frame_yaw_deg(w.trajectory.world_T_cam, min_step_m=-1.0) for w in drives]).std()
 
     assert yaw_sd(**LEGACY_LAYOUT) < 0.7 * yaw_sd()
 
@@ -59,7 +51,7 @@ def test_curves_are_taken_within_the_lateral_acceleration_and_speed_changes_stay
         T = world.trajectory.world_T_cam
         step = np.linalg.norm(np.diff(T[:, :3, 3], axis=0), axis=1)  # m/frame
         v = step * FRAME_RATE_HZ
-        yaw_rate = np.radians(np.abs(_yaw_deg(T))) * FRAME_RATE_HZ
+        yaw_rate = np.radians(np.abs(frame_yaw_deg(T, min_step_m=-1.0))) * FRAME_RATE_HZ  # every pair
         # v^2 k = v * yaw rate; 10 % for the chord against the arc and the lane's own offset
         assert np.max(v * yaw_rate) <= 1.1 * cfg.max_lateral_accel
         assert np.max(np.abs(np.diff(step))) <= SPEED_CHANGE + 1e-3

@@ -307,6 +307,14 @@ def plane_diagnosis(model, batches: Iterable[Mapping[str, torch.Tensor]], frame_
     return {"samples": samples, "tilt": tilt, "offsets_deg": list(offsets_deg), "ground": ground, "frames": frames}
 
 
+def _pose_array(world_T_cam: np.ndarray) -> np.ndarray:
+    """world_T_cam as float64 (N, 4, 4) or (N, 3, 4) camera-to-world poses; ValueError for any other shape."""
+    T = np.asarray(world_T_cam, dtype=np.float64)
+    if T.ndim != 3 or T.shape[1:] not in ((4, 4), (3, 4)):
+        raise ValueError(f"world_T_cam must have shape (N, 4, 4) or (N, 3, 4), got {T.shape}")
+    return T
+
+
 def road_ahead_pitch_deg(world_T_cam: np.ndarray, ahead_m: tuple[float, float] = ROAD_AHEAD_M) -> np.ndarray:
     """Pitch (N,) in degrees of the road ahead in each camera frame, in the sense of
     evaluation.ground.normal_tilts_deg (positive: the plane's normal leans towards the optical axis).
@@ -318,9 +326,7 @@ def road_ahead_pitch_deg(world_T_cam: np.ndarray, ahead_m: tuple[float, float] =
 
     world_T_cam: (N, 4, 4) camera-to-world poses (KITTI pose files: camera i in the frame of camera 0).
     """
-    T = np.asarray(world_T_cam, dtype=np.float64)
-    if T.ndim != 3 or T.shape[1:] not in ((4, 4), (3, 4)):
-        raise ValueError(f"world_T_cam must have shape (N, 4, 4) or (N, 3, 4), got {T.shape}")
+    T = _pose_array(world_T_cam)
     near, far = ahead_m
     if not 0 <= near < far:
         raise ValueError(f"ahead_m must be (near, far) with 0 <= near < far metres, got {ahead_m}")
@@ -348,9 +354,7 @@ def frame_yaw_deg(world_T_cam: np.ndarray, min_step_m: float = MOVING_STEP_M) ->
     i + 1 against camera i about camera i's y axis (positive turning right, camera y down).
 
     world_T_cam: (N, 4, 4) or (N, 3, 4) camera-to-world poses (a KITTI pose file)."""
-    T = np.asarray(world_T_cam, dtype=np.float64)
-    if T.ndim != 3 or T.shape[1:] not in ((4, 4), (3, 4)):
-        raise ValueError(f"world_T_cam must have shape (N, 4, 4) or (N, 3, 4), got {T.shape}")
+    T = _pose_array(world_T_cam)
     R = T[:, :3, :3]
     rel = np.einsum("nji,njk->nik", R[:-1], R[1:])  # R_i^T R_{i+1}
     yaw = np.degrees(np.arctan2(rel[:, 0, 2], rel[:, 2, 2]))
