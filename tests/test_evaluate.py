@@ -31,6 +31,15 @@ def test_evaluate_writes_metrics_json_report_and_figures(tiny_world, trained_che
     assert saved["vo"][seq]["none"]["t_err"] is None and "shorter" in saved["vo"][seq]["none"]["note"]
     assert saved["vo"][seq]["none"]["ate"] > 0
     assert saved["vo"][seq]["orb_vo"]["scale"]["ate"] >= 0
+    # frame-to-frame errors for ours and ORB-VO, and each trajectory as a KITTI pose file on the GT's frames
+    from roadsfm.evaluation.odometry import read_pose_file
+    for node in (saved["vo"][seq], saved["vo"][seq]["orb_vo"]):  # ORB-VO finds no motion on the tiny world: scale 0
+        assert node["steps"]["pairs"] > 0 and node["steps"]["step_scale"] >= 0 and node["steps"]["rpe_t_m"] > 0
+    assert saved["vo"][seq]["steps"]["step_scale"] > 0
+    assert "step scale" in (tmp_path / "report.md").read_text()
+    ours, orb = (read_pose_file(tmp_path / f"poses_{seq}_{name}.txt")[0] for name in ("ours", "orb_vo"))
+    assert len(ours) == len(orb) == saved["vo"][seq]["steps"]["pairs"] + 1  # the tiny drive moves every frame
+    assert np.allclose(ours[0], np.eye(4), atol=1e-9) and not np.allclose(ours[-1], np.eye(4), atol=1e-3)
     # an untrained Ground-CNN sits at the calibrated prior: its error is the suspension's tilt
     assert 0 < saved["ground"]["mean_deg"] < 5 and saved["ground"]["frames"] > 0
     prior = saved["ground"]["prior"]  # the calibrated normal training starts from, on the same frames
@@ -140,7 +149,7 @@ def test_evaluate_reports_the_xi0_ablation_beside_ours(tiny_world, trained_check
     metrics = evaluate(compose_config("eval", overrides, tmp_path / "eval"))
     seq = next(iter(metrics["vo"]))
     assert set(metrics["vo"][seq]) >= {"none", "scale", "7dof", "orb_vo", "monodepth2"}
-    assert set(metrics["vo"][seq]["monodepth2"]) == {"scale", "7dof"}  # no metric scale without a Ground-CNN
+    assert set(metrics["vo"][seq]["monodepth2"]) == {"scale", "7dof", "steps"}  # no metric scale without a Ground-CNN
 
 
 def test_evaluate_logs_tables_and_figures_to_wandb_offline(tiny_world, trained_checkpoint, tmp_path, monkeypatch):

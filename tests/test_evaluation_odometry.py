@@ -12,6 +12,7 @@ import pytest
 from roadsfm.evaluation.odometry import (
     PoseFileError,
     chain_relative_poses,
+    frame_pair_errors,
     kitti_odometry_errors,
     read_pose_file,
     umeyama_alignment,
@@ -222,3 +223,44 @@ def test_chaining_relative_motions_rebuilds_the_trajectory(gt09):
     prev_T_t = np.linalg.inv(gt09[:-1]) @ gt09[1:]  # T_{t->t-1} = inv(0_T_{t-1}) 0_T_t
     rebuilt = chain_relative_poses(prev_T_t[:200])
     assert np.allclose(rebuilt, np.linalg.inv(gt09[0]) @ gt09[:201], atol=1e-6)
+
+
+def _scaled_steps_with_yaw_gain(gt: np.ndarray, scale: float, gain: float) -> np.ndarray:
+    """gt's trajectory rebuilt from its frame-to-frame motions with each translation times `scale` and each
+    motion's yaw (rotation about the camera's y) times `gain`, the pitch and roll kept."""
+    rel = np.linalg.inv(gt[:-1]) @ gt[1:]
+    out = rel.copy()
+    for i, T in enumerate(rel):
+        yaw = np.arctan2(T[0, 2], T[2, 2])
+        c, s = np.cos((gain - 1.0) * yaw), np.sin((gain - 1.0) * yaw)
+        extra = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])  # more yaw about y
+        out[i, :3, :3] = extra @ T[:3, :3]
+        out[i, :3, 3] = scale * T[:3, 3]
+    return chain_relative_poses(out)
+
+
+def test_frame_pair_errors_of_gt_against_itself_are_zero(gt09):
+    e = frame_pair_errors(gt09[:300], gt09[:300])
+    assert e["pairs"] > 250 and e["step_scale"] == pytest.approx(1.0)
+    assert e["rpe_t_m"] < 1e-6 and e["rpe_r_deg"] < 1e-4 and e["yaw_gain"] == pytest.approx(1.0)
+
+
+def test_frame_pair_errors_recover_a_known_step_scale_and_yaw_gain(gt09):
+    gt = np.linalg.inv(gt09[0]) @ gt09[:600]
+    e = frame_pair_errors(gt, _scaled_steps_with_yaw_gain(gt, scale=1.18, gain=0.6))
+    assert e["turning_pairs"] > 20
+    assert e["step_scale"] == pytest.approx(1.18, rel=1e-6)
+    assert e["yaw_gain"] == pytest.approx(0.6, abs=0.01)
+    # the trajectory's own least-squares scale is not the step scale once the turns are wrong
+    assert abs(kitti_odometry_errors(gt, _scaled_steps_with_yaw_gain(gt, 1.18, 0.6), align="scale")["scale"] - 1 / 1.18) > 0.02
+
+
+def test_frame_pair_errors_leave_out_pairs_that_do_not_move(gt09):
+    still = np.repeat(gt09[:1], 5, axis=0)
+    e = frame_pair_errors(still, still)
+    assert e["pairs"] == 0 and e["step_scale"] is None and e["yaw_gain"] is None
+
+
+def test_frame_pair_errors_need_equal_lengths(gt09):
+    with pytest.raises(ValueError, match="same length"):
+        frame_pair_errors(gt09[:10], gt09[:9])

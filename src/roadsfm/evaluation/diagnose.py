@@ -31,7 +31,7 @@ from ..losses import homography_loss, road_depth_loss
 from . import readout
 from .ground import ground_normal_errors, normal_angle_deg, normal_tilts_deg
 from .homography import dense_homography_error
-from .odometry import read_pose_file, trajectory_distances
+from .odometry import MOVING_STEP_M, read_pose_file, relative_yaw_deg, trajectory_distances
 
 # Where the ego-motion of a mixed pose comes from: the truth, the Pose-CNN, or the truth with one part of
 # the Pose-CNN's error put in (its whole rotation, its rotation error about one camera axis, its whole
@@ -344,8 +344,6 @@ def road_ahead_pitch_deg(world_T_cam: np.ndarray, ahead_m: tuple[float, float] =
     return out
 
 
-# A frame pair counts as moving when the camera travels more than this (m): a car waiting at a light turns nothing.
-MOVING_STEP_M = 0.2
 YAW_THRESHOLDS_DEG = (0.1, 0.5, 1.0)
 
 
@@ -356,8 +354,7 @@ def frame_yaw_deg(world_T_cam: np.ndarray, min_step_m: float = MOVING_STEP_M) ->
     world_T_cam: (N, 4, 4) or (N, 3, 4) camera-to-world poses (a KITTI pose file)."""
     T = _pose_array(world_T_cam)
     R = T[:, :3, :3]
-    rel = np.einsum("nji,njk->nik", R[:-1], R[1:])  # R_i^T R_{i+1}
-    yaw = np.degrees(np.arctan2(rel[:, 0, 2], rel[:, 2, 2]))
+    yaw = relative_yaw_deg(np.einsum("nji,njk->nik", R[:-1], R[1:]))  # R_i^T R_{i+1}
     return yaw[np.linalg.norm(np.diff(T[:, :3, 3], axis=0), axis=1) > min_step_m]
 
 

@@ -20,6 +20,10 @@ START_FRAME_STEP = 10
 # 1e-3 still catches a scaled or sheared matrix.
 ROTATION_TOLERANCE = 1e-3
 ALIGN_MODES = ("none", "scale", "7dof")
+# A frame pair counts as moving when the camera travels more than this (m): a car waiting at a light turns nothing.
+MOVING_STEP_M = 0.2
+# Pairs turning by more than this (deg) set the yaw gain: below it the yaw is mostly noise.
+YAW_GAIN_MIN_DEG = 0.5
 
 
 class PoseFileError(ValueError):
@@ -181,6 +185,11 @@ def _segment_pairs(dist: np.ndarray, lengths, step: int) -> tuple[np.ndarray, np
     return first[keep], last[keep], length[keep]
 
 
+def rotation_angle(T: np.ndarray) -> np.ndarray:
+    """Angle (N,) in radians of the rotations of T (N, 4, 4) or (N, 3, 3), as the devkit takes it."""
+    return np.arccos(np.clip((np.trace(T[:, :3, :3], axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0))
+
+
 def segment_errors(gt: np.ndarray, pred: np.ndarray, available: np.ndarray | None = None,
                    lengths=SEGMENT_LENGTHS_M, step: int = START_FRAME_STEP) -> dict[str, np.ndarray]:
     """Per-segment errors of the KITTI devkit: arrays first, last, length, t (m), r (rad).
@@ -198,8 +207,7 @@ def segment_errors(gt: np.ndarray, pred: np.ndarray, available: np.ndarray | Non
     delta_pred = inv(pred[first]) @ pred[last]
     E = inv(delta_pred) @ delta_gt
     t = np.linalg.norm(E[:, :3, 3], axis=1)
-    r = np.arccos(np.clip((np.trace(E[:, :3, :3], axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0))
-    return {"first": first, "last": last, "length": length, "t": t, "r": r}
+    return {"first": first, "last": last, "length": length, "t": t, "r": rotation_angle(E)}
 
 
 def kitti_odometry_errors(gt_poses: np.ndarray, pred_poses: np.ndarray, align: str = "none",
@@ -274,6 +282,48 @@ def kitti_odometry_errors(gt_poses: np.ndarray, pred_poses: np.ndarray, align: s
             "segments": int(sel.sum()),
         }
     return result
+
+
+def relative_yaw_deg(rel_R: np.ndarray) -> np.ndarray:
+    """Yaw (N,) in degrees of relative rotations rel_R (N, 3, 3), R_i^T R_{i+1}: camera i + 1 against camera i
+    about camera i's y axis (positive turning right, camera y down)."""
+    return np.degrees(np.arctan2(rel_R[:, 0, 2], rel_R[:, 2, 2]))
+
+
+def frame_pair_errors(gt_poses: np.ndarray, pred_poses: np.ndarray, min_step_m: float = MOVING_STEP_M) -> dict:
+    """Errors of each frame-to-frame motion (the relative pose error), over the GT pairs that move more than
+    min_step_m. Unlike t_err, which a rotation drift inflates, these say what each step gets wrong:
+
+    step_scale: median |t_pred| / |t_gt|, the translation's scale (1 is metric);
+    rpe_t_m, rpe_r_deg: mean translation (m) and rotation (deg) of inv(rel_pred) rel_gt;
+    yaw_gain: least-squares slope of the predicted on the GT yaw over pairs turning by more than
+    YAW_GAIN_MIN_DEG (1: the turns are right; below 1 the model under-turns), None without such pairs.
+    gt_poses, pred_poses: (N, 4, 4) or (N, 3, 4) camera-to-world poses on the same frames.
+    """
+    gt = check_rigid(gt_poses, "gt_poses")
+    pred = check_rigid(pred_poses, "pred_poses")
+    if len(pred) != len(gt) or len(gt) < 2:
+        raise ValueError(f"frame_pair_errors needs two trajectories of the same length >= 2, got {len(gt)} and {len(pred)}")
+    inv = np.linalg.inv
+    rel_gt = inv(gt[:-1]) @ gt[1:]
+    rel_pred = inv(pred[:-1]) @ pred[1:]
+    step_gt = np.linalg.norm(rel_gt[:, :3, 3], axis=1)
+    moving = step_gt > min_step_m
+    if not moving.any():
+        return {"pairs": 0, "step_scale": None, "rpe_t_m": None, "rpe_r_deg": None, "yaw_gain": None}
+    rel_gt, rel_pred, step_gt = rel_gt[moving], rel_pred[moving], step_gt[moving]
+    E = inv(rel_pred) @ rel_gt
+    yaw_gt, yaw_pred = relative_yaw_deg(rel_gt[:, :3, :3]), relative_yaw_deg(rel_pred[:, :3, :3])
+    turning = np.abs(yaw_gt) > YAW_GAIN_MIN_DEG
+    gain = float((yaw_pred[turning] * yaw_gt[turning]).sum() / (yaw_gt[turning] ** 2).sum()) if turning.any() else None
+    return {
+        "pairs": int(moving.sum()),
+        "step_scale": float(np.median(np.linalg.norm(rel_pred[:, :3, 3], axis=1) / step_gt)),
+        "rpe_t_m": float(np.linalg.norm(E[:, :3, 3], axis=1).mean()),
+        "rpe_r_deg": float(np.degrees(rotation_angle(E)).mean()),
+        "yaw_gain": gain,
+        "turning_pairs": int(turning.sum()),
+    }
 
 
 def chain_relative_poses(relative: np.ndarray, direction: str = "prev_T_t") -> np.ndarray:

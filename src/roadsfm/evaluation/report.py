@@ -25,6 +25,7 @@ from .odometry import ALIGN_MODES  # noqa: E402
 
 DEPTH_HEADERS = ("Abs Rel", "Sq Rel", "RMSE", "RMSE log", "δ<1.25", "δ<1.25²", "δ<1.25³")
 SCALE_MODE_LABELS = {"median": "median scaling (GT)", "height": "predicted camera height (metric)", "none": "no scaling"}
+STEPS_KEY = "steps"  # vo.<seq>[.<method>].steps: odometry.frame_pair_errors, not an alignment
 ALIGN_LABELS = {"none": "metric (predicted height)", "scale": "scale-aligned", "7dof": "7-DoF aligned"}
 METHOD_LABELS = {"ours": "ours", "orb": "ORB + RANSAC", "sift": "SIFT + RANSAC (stands in for SURF)",
                  "orb_vo": "ORB-VO", "xi0": "ours, xi = 0 (Monodepth2-equivalent)"}
@@ -65,10 +66,28 @@ def _vo_rows(vo: dict) -> tuple[list[str], dict]:
         for key, entry in vo[seq].items():
             if key in ALIGN_MODES:
                 table.setdefault(("ours", key), {})[seq] = entry
-            elif isinstance(entry, dict):
+            elif isinstance(entry, dict) and key != STEPS_KEY:
                 for align, e in entry.items():
-                    table.setdefault((key, align), {})[seq] = e
+                    if align != STEPS_KEY:
+                        table.setdefault((key, align), {})[seq] = e
     return seqs, table
+
+
+def _steps_table(vo: dict) -> list[str]:
+    """Frame-to-frame errors (odometry.frame_pair_errors) of each method that has them."""
+    rows = []
+    for seq in sorted(vo):
+        methods = {"ours": vo[seq]} | {k: v for k, v in vo[seq].items() if isinstance(v, dict) and STEPS_KEY in v}
+        for method, node in methods.items():
+            e = node.get(STEPS_KEY)
+            if e:
+                rows.append([seq, METHOD_LABELS.get(method, method), _fmt(e.get("step_scale")), _fmt(e.get("rpe_t_m")),
+                             _fmt(e.get("rpe_r_deg")), _fmt(e.get("yaw_gain")), _fmt(e.get("pairs"))])
+    if not rows:
+        return []
+    return ["", "Frame to frame (moving pairs): the step length's scale (median |t| / |t_gt|; 1 is metric), the relative "
+            "pose error, and the yaw gain (slope of the predicted on the true yaw over turning pairs; 1 is right).", "",
+            *_table(["sequence", "method", "step scale", "RPE t m", "RPE r °", "yaw gain", "pairs"], rows)]
 
 
 def _vo_table(vo: dict) -> list[str]:
@@ -85,7 +104,7 @@ def _vo_table(vo: dict) -> list[str]:
         rows.append([label, *cells])
     notes = [f"- {s} {m}: {e['note']}" for (m, _a), per in table.items() for s, e in per.items() if e.get("note")]
     return ["### Table 2: visual odometry (KITTI devkit segments 100..800 m)", "", *_table(headers, rows),
-            *([""] + sorted(set(notes)) if notes else [])]
+            *([""] + sorted(set(notes)) if notes else []), *_steps_table(vo)]
 
 
 def _homography_table(hom: dict) -> list[str]:

@@ -38,7 +38,8 @@ from .homography import dense_homography_error
 from roadsfm.atomic import atomic_write_text
 
 from .metrics_io import get_metric, set_metric, write_metrics_json
-from .odometry import ALIGN_MODES, chain_relative_poses, kitti_odometry_errors
+from .odometry import (ALIGN_MODES, align_trajectory, chain_relative_poses, frame_pair_errors, kitti_odometry_errors,
+                       write_pose_file)
 from .pairs import build_homography_pairs, load_pairs, pairs_file, save_pairs, score_on_pairs
 
 log = logging.getLogger(__name__)
@@ -347,9 +348,11 @@ def _evaluate_vo(seq, preds, data, frames, gt, K_native, metrics, figures, out_d
     for align in ("scale", "7dof"):
         set_metric(metrics, f"vo.{seq}.orb_vo.{align}", _vo_entry(kitti_odometry_errors(gt, orb.poses, align=align)))
     aligned = {}
-    from .odometry import align_trajectory
-
     for name, poses in trajectories.items():
+        prefix = f"vo.{seq}" if name == "ours" else f"vo.{seq}.{name}"
+        set_metric(metrics, f"{prefix}.steps", frame_pair_errors(gt, poses))
+        # the predicted trajectory as a KITTI pose file (first frame at the origin), for kitti-odom-eval and plots
+        write_pose_file(out_dir / f"poses_{seq}_{name}.txt", poses)
         aligned[name if name != "ours" else "ours (metric)"] = poses if name == "ours" else align_trajectory(gt, poses, "scale")[0]
     figures.append(report.plot_trajectories(gt, aligned, out_dir / f"trajectory_{seq}.png", title=f"sequence {seq}"))
 
