@@ -86,7 +86,8 @@ def _steps_table(vo: dict) -> list[str]:
     if not rows:
         return []
     return ["", "Frame to frame (moving pairs): the step length's scale (median |t| / |t_gt|; 1 is metric), the relative "
-            "pose error, and the yaw gain (slope of the predicted on the true yaw over turning pairs; 1 is right).", "",
+            "pose error, and the yaw gain (slope of the predicted on the true yaw over turning pairs; 1 is right). ORB-VO's "
+            "steps have unit length, so its step scale is only 1 / the GT's median step.", "",
             *_table(["sequence", "method", "step scale", "RPE t m", "RPE r °", "yaw gain", "pairs"], rows)]
 
 
