@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import hydra
+from omegaconf import OmegaConf
 import pytest
 import torch
 from train_helpers import REPO, WeightChanges, compose_config, tiny_overrides
@@ -177,8 +178,13 @@ def test_a_spent_time_budget_stops_a_real_run_after_one_step_with_a_checkpoint(t
 def test_long_experiment_is_the_quickstart_for_longer_with_step_checkpoints(tmp_path):
     quick = compose_config("train", ["experiment=quickstart"], tmp_path / "q")
     long = compose_config("train", ["experiment=long"], tmp_path / "l")
-    for group in ("data", "model", "loss", "optim"):
+    for group in ("model", "loss", "optim"):
         assert long[group] == quick[group], group
+    # the same world but for twice the training drives (the Pose-CNN's step length needs the speeds' variety)
+    assert list(long.data.world.train_frames) == [120] * 20 and not quick.data.world
+    long_data = OmegaConf.to_container(long.data)
+    long_data["world"] = {}
+    assert long_data == OmegaConf.to_container(quick.data)
     assert long.trainer.max_time is None and long.trainer.precision == quick.trainer.precision
     assert hydra.utils.instantiate(long.callbacks.time_budget).total_s == 2.5 * 3600
     every = hydra.utils.instantiate(long.callbacks.step_checkpoint)
