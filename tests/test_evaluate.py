@@ -9,6 +9,7 @@ import pytest
 import torch
 from train_helpers import compose_config, tiny_overrides
 
+from roadsfm.evaluation.odometry import read_pose_file
 from roadsfm.evaluation.runner import evaluate
 from roadsfm.inference import load_model
 from roadsfm.training import train
@@ -32,7 +33,6 @@ def test_evaluate_writes_metrics_json_report_and_figures(tiny_world, trained_che
     assert saved["vo"][seq]["none"]["ate"] > 0
     assert saved["vo"][seq]["orb_vo"]["scale"]["ate"] >= 0
     # frame-to-frame errors for ours and ORB-VO, and each trajectory as a KITTI pose file on the GT's frames
-    from roadsfm.evaluation.odometry import read_pose_file
     for node in (saved["vo"][seq], saved["vo"][seq]["orb_vo"]):  # ORB-VO finds no motion on the tiny world: scale 0
         assert node["steps"]["pairs"] > 0 and node["steps"]["step_scale"] >= 0 and node["steps"]["rpe_t_m"] > 0
     assert saved["vo"][seq]["steps"]["step_scale"] > 0

@@ -310,7 +310,7 @@ def frame_pair_errors(gt_poses: np.ndarray, pred_poses: np.ndarray, min_step_m: 
     step_gt = np.linalg.norm(rel_gt[:, :3, 3], axis=1)
     moving = step_gt > min_step_m
     if not moving.any():
-        return {"pairs": 0, "step_scale": None, "rpe_t_m": None, "rpe_r_deg": None, "yaw_gain": None}
+        return {"pairs": 0, "step_scale": None, "rpe_t_m": None, "rpe_r_deg": None, "yaw_gain": None, "turning_pairs": 0}
     rel_gt, rel_pred, step_gt = rel_gt[moving], rel_pred[moving], step_gt[moving]
     E = inv(rel_pred) @ rel_gt
     yaw_gt, yaw_pred = relative_yaw_deg(rel_gt[:, :3, :3]), relative_yaw_deg(rel_pred[:, :3, :3])

@@ -332,24 +332,16 @@ def _merge_depth(metrics: dict, pred: SequencePrediction) -> None:
 
 
 def _evaluate_vo(seq, preds, data, frames, gt, K_native, metrics, figures, out_dir, progress):
-    trajectories = {}
-    for name, pred in preds.items():
-        poses = chain_relative_poses(pred.rel_poses, direction="prev_T_t")
-        trajectories[name] = poses
-        aligns = ALIGN_MODES if name == "ours" else ("scale", "7dof")
-        for align in aligns:
-            result = kitti_odometry_errors(gt, poses, align=align)
-            key = f"vo.{seq}.{align}" if name == "ours" else f"vo.{seq}.{name}.{align}"
-            set_metric(metrics, key, _vo_entry(result))
+    trajectories = {name: chain_relative_poses(pred.rel_poses, direction="prev_T_t") for name, pred in preds.items()}
     bar = counter(len(frames), f"ORB-VO sequence {seq}", enabled=progress)
     orb = OrbVisualOdometry(K_native).run((data.image(seq, f) for f in frames), progress=lambda i: bar.update())
     bar.close()
     trajectories["orb_vo"] = orb.poses
-    for align in ("scale", "7dof"):
-        set_metric(metrics, f"vo.{seq}.orb_vo.{align}", _vo_entry(kitti_odometry_errors(gt, orb.poses, align=align)))
     aligned = {}
     for name, poses in trajectories.items():
-        prefix = f"vo.{seq}" if name == "ours" else f"vo.{seq}.{name}"
+        prefix = f"vo.{seq}" if name == "ours" else f"vo.{seq}.{name}"  # report.py reads ours at vo.<seq>.<align>
+        for align in ALIGN_MODES if name == "ours" else ("scale", "7dof"):  # metric scale needs our Ground-CNN
+            set_metric(metrics, f"{prefix}.{align}", _vo_entry(kitti_odometry_errors(gt, poses, align=align)))
         set_metric(metrics, f"{prefix}.steps", frame_pair_errors(gt, poses))
         # the predicted trajectory as a KITTI pose file (first frame at the origin), for kitti-odom-eval and plots
         write_pose_file(out_dir / f"poses_{seq}_{name}.txt", poses)
