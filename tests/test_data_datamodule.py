@@ -118,6 +118,17 @@ def test_synthetic_datamodule_reads_a_written_world_without_generating(tmp_path,
     assert dm.world_info()["name"] == "handmade"
 
 
+def test_frame_strides_reach_the_training_split_alone(tmp_path):
+    dm = SyntheticDataModule(make_world(tmp_path / "world"), height=64, width=160, batch_size=8, num_workers=0,
+                             frame_strides=[1, 2], test_frame_ids=[0, 1])
+    dm.setup("fit")
+    dm.setup("test")
+    assert dm.dataset("train").frame_strides == (1, 2) and {(1,), (1, 2)} == set(dm.dataset("train").strides)
+    assert all(dm.dataset(s).frame_strides == (1,) for s in ("val", "test"))
+    strides = {int(dm.dataset("train")[(i, epoch)]["stride"]) for epoch in range(3) for i in range(8)}
+    assert strides == {1, 2}
+
+
 def test_synthetic_datamodule_generates_through_ensure_world(tmp_path, monkeypatch):
     calls, rendered = [], set()
 

@@ -26,7 +26,7 @@ ODOM_SIZE = (64, 160)  # hand-made world: native size = working size
 ODOM_K = np.array([[92.8, 0.0, 79.5], [0.0, 122.88, 31.5], [0.0, 0.0, 1.0]])
 
 SAMPLE_KEYS = {"image", "image_aug", "K", "inv_K", "road_mask", "road_mask_valid", "depth_gt", "pose_gt",
-               "plane_gt", "has_depth_gt", "has_pose_gt", "has_plane_gt", "index", "flipped"}
+               "plane_gt", "has_depth_gt", "has_pose_gt", "has_plane_gt", "index", "flipped", "stride"}
 
 
 def link_tree(src: Path, dst: Path) -> None:
@@ -165,6 +165,42 @@ def test_odometry_gt_pose_plane_depth(odom_root):
     assert s["plane_gt"].tolist() == pytest.approx([0.01, -0.9999, 0.0, 1.652], abs=1e-6)
     ref = 1.65 * ODOM_K[1, 1] / (50 - ODOM_K[1, 2])
     assert s["depth_gt"][0, 50, 7].item() == pytest.approx(ref, abs=1 / 256)
+
+
+def test_frame_strides_read_frames_two_apart_with_their_gt_pose(odom_root):
+    # 12 frames: entries 1..10; stride 2 needs frames e-2 and e+2, so entries 2..9 have it
+    ds = KittiOdometryDataset(odom_root, odom_entries(10), 64, 160, frame_ids=[0, -1, 1], frame_strides=[1, 2],
+                              train=True, color_augment=False, flip_augment=False)
+    assert ds.strides[0] == (1,) and ds.strides[-1] == (1,) and set(ds.strides[1:-1]) == {(1, 2)}
+    plain = KittiOdometryDataset(odom_root, [SplitEntry("0", 4, "l")], 64, 160, frame_ids=[0, -1, 1, 2, -2],
+                                 train=True, color_augment=False, flip_augment=False)
+    seen = set()
+    for epoch in range(8):
+        s = ds[(3, epoch)]  # target frame 4
+        stride = int(s["stride"])
+        seen.add(stride)
+        # the frames a stride reads, and the GT poses between them (1 m a frame forward)
+        ref = plain[(0, epoch)]
+        order = [0, 1, 2] if stride == 1 else [0, 4, 3]
+        assert torch.equal(s["image"], ref["image"][order])
+        torch.testing.assert_close(s["pose_gt"], ref["pose_gt"][order])
+        assert s["pose_gt"][1][2, 3].item() == pytest.approx(float(stride), abs=0.02)
+    assert seen == {1, 2}
+    assert {int(ds[(0, e)]["stride"]) for e in range(8)} == {1}  # frame 1 has no frame -1
+
+
+def test_frame_strides_leave_the_default_stream_and_evaluation_alone(odom_root):
+    args = dict(frame_ids=[0, -1, 1], train=True)
+    a = KittiOdometryDataset(odom_root, odom_entries(10), 64, 160, **args)
+    b = KittiOdometryDataset(odom_root, odom_entries(10), 64, 160, frame_strides=[1], **args)
+    for i in range(10):
+        x, y = a[(i, 2)], b[(i, 2)]
+        assert torch.equal(x["image_aug"], y["image_aug"]) and bool(x["flipped"]) == bool(y["flipped"])
+    val = KittiOdometryDataset(odom_root, odom_entries(10), 64, 160, frame_ids=[0, -1, 1], frame_strides=[1, 2])
+    assert {int(val[(i, e)]["stride"]) for i in range(10) for e in range(3)} == {1}
+    for bad in ([2], [0, 1], []):
+        with pytest.raises(ValueError, match="frame_strides"):
+            KittiOdometryDataset(odom_root, odom_entries(3), 64, 160, frame_strides=bad, train=True)
 
 
 def test_odometry_depth_is_downsampled_by_nearest_neighbour(odom_root):

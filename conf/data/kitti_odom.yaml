@@ -12,6 +12,7 @@ eval_batch_size: null
 num_workers: 4
 persistent_workers: true
 frame_ids: [0, -1, 1]
+frame_strides: [1]   # training pairs at these strides x frame_ids, one drawn per sample ([1, 2]: also pairs two frames apart)
 color_augment: true
 flip_augment: true
 missing_mask: error   # error | skip_homography

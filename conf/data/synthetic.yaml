@@ -14,6 +14,7 @@ eval_batch_size: null
 num_workers: 2
 persistent_workers: true
 frame_ids: [0, -1, 1]
+frame_strides: [1]   # training pairs at these strides x frame_ids, one drawn per sample ([1, 2]: also pairs two frames apart)
 test_frame_ids: [0]   # the world's test lists hold every frame (evaluate.py pairs them itself)
 color_augment: true
 flip_augment: true

@@ -45,8 +45,8 @@ class _FramesDataModule(L.LightningDataModule):
     """Shared loader logic; subclasses say how to build the dataset of a stage (`_make_dataset`)."""
 
     def __init__(self, height: int = 192, width: int = 640, batch_size: int = 8, num_workers: int = 2,
-                 frame_ids: Sequence[int] = DEFAULT_FRAME_IDS, color_augment: bool = True, flip_augment: bool = True,
-                 jitter_p: float = JITTER_PROBABILITY, missing_mask: str = "error", use_masks: bool = True,
+                 frame_ids: Sequence[int] = DEFAULT_FRAME_IDS, frame_strides: Sequence[int] = (1,),
+                 color_augment: bool = True, flip_augment: bool = True, jitter_p: float = JITTER_PROBABILITY, missing_mask: str = "error", use_masks: bool = True,
                  mask_folder: str = "road_{cam}", mask_root: str | None = None, crop: Sequence[int] | None = None,
                  val_depth: bool = True, seed: int = 0, persistent_workers: bool = False,
                  pin_memory: bool = False, eval_batch_size: int | None = None,
@@ -58,6 +58,7 @@ class _FramesDataModule(L.LightningDataModule):
         self.eval_batch_size = int(eval_batch_size) if eval_batch_size else self.batch_size
         self.num_workers = int(num_workers)
         self.frame_ids = tuple(int(f) for f in frame_ids)
+        self.frame_strides = tuple(int(f) for f in frame_strides)
         self.test_frame_ids = tuple(int(f) for f in test_frame_ids) if test_frame_ids is not None else self.frame_ids
         self.color_augment, self.flip_augment, self.jitter_p = bool(color_augment), bool(flip_augment), float(jitter_p)
         self.missing_mask = check_policy(missing_mask)
@@ -73,7 +74,8 @@ class _FramesDataModule(L.LightningDataModule):
 
     def _dataset_kwargs(self, stage: str) -> dict:
         train = stage == "train"
-        return dict(frame_ids=self.test_frame_ids if stage == "test" else self.frame_ids, train=train, color_augment=self.color_augment,
+        return dict(frame_ids=self.test_frame_ids if stage == "test" else self.frame_ids,
+                    frame_strides=self.frame_strides if train else (1,), train=train, color_augment=self.color_augment,
                     flip_augment=self.flip_augment, jitter_p=self.jitter_p,
                     load_depth=(not train) and self.val_depth, mask_rule=self.mask_rule,
                     missing_mask=self.missing_mask, use_masks=self.use_masks, crop=self.crop, seed=self.seed,
@@ -124,6 +126,8 @@ _COMMON_DOC = """
         batch_size: training batch size; eval_batch_size: val/test batch size (default batch_size).
         num_workers: DataLoader workers (0 = main process); persistent_workers, pin_memory: passed on.
         frame_ids: frame offsets, target first (default [0, -1, 1]).
+        frame_strides: each training sample reads its frames at one of these strides x frame_ids (default
+            [1]); [1, 2] also trains on pairs two frames apart (a wider range of motion per pair).
         test_frame_ids: frame offsets of the test split (default: frame_ids). Test lists that start at a
             sequence's first frame (odometry 09/10, the synthetic test sequence) need e.g. [0, 1] or [0].
         color_augment, flip_augment: training augmentations; jitter_p: colour jitter probability (0.5).

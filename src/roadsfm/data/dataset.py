@@ -69,6 +69,10 @@ class FrameTupleDataset(Dataset):
         entries: split entries (target frames).
         height, width: working resolution, multiples of 32.
         frame_ids: offsets of the frames, target first (default (0, -1, 1)).
+        frame_strides: training samples draw one of these strides each and read the frames at
+            stride x frame_ids (default (1,): the frames as listed). (1, 2) also trains on pairs two frames
+            apart, which doubles the motion a pair spans; an entry whose strided frames (or poses) are
+            missing draws from the strides it has. Evaluation samples use stride 1.
         train: training sample: random flip / colour jitter as enabled, no GT depth loaded.
         color_augment, flip_augment: enable the two augmentations (training only).
         jitter_p: probability of the colour jitter.
@@ -87,7 +91,8 @@ class FrameTupleDataset(Dataset):
     """
 
     def __init__(self, layout: KittiRawLayout | KittiOdometryLayout, entries: Sequence[SplitEntry], height: int,
-                 width: int, frame_ids: Sequence[int] = DEFAULT_FRAME_IDS, train: bool = False,
+                 width: int, frame_ids: Sequence[int] = DEFAULT_FRAME_IDS, frame_strides: Sequence[int] = (1,),
+                 train: bool = False,
                  color_augment: bool = True, flip_augment: bool = True, jitter_p: float = JITTER_PROBABILITY,
                  load_depth: bool | None = None, mask_rule: MaskRule | None = None, missing_mask: str = "error",
                  use_masks: bool = True, crop: Sequence[int] | None = None, seed: int = 0,
@@ -96,6 +101,9 @@ class FrameTupleDataset(Dataset):
         frame_ids = tuple(int(f) for f in frame_ids)
         if not frame_ids or frame_ids[0] != 0 or len(set(frame_ids)) != len(frame_ids):
             raise ValueError(f"frame_ids must start with 0 (the target) and not repeat, got {frame_ids}")
+        frame_strides = tuple(sorted({int(s) for s in frame_strides}))
+        if not frame_strides or frame_strides[0] != 1:
+            raise ValueError(f"frame_strides must be positive integers and include 1, got {tuple(frame_strides)}")
         if not entries:
             raise DatasetError("the split holds no samples")
         if crop is not None:
@@ -107,6 +115,7 @@ class FrameTupleDataset(Dataset):
         self.size = (int(height), int(width))
         self.frame_ids = frame_ids
         self.train = bool(train)
+        self.frame_strides = frame_strides if self.train else (1,)
         self.color_augment = bool(color_augment) and self.train
         self.flip_augment = bool(flip_augment) and self.train
         self.jitter_p = float(jitter_p)
@@ -184,6 +193,21 @@ class FrameTupleDataset(Dataset):
                     raise DatasetError(f"plane file {self.layout.plane_path(e.folder, e.side)} has {len(planes)} "
                                        f"lines, but split line '{e}' needs frame {e.frame}")
                 self.has_plane[i] = True
+        self.strides = [self._available_strides(e) for e in self.entries]
+
+    def _available_strides(self, e: SplitEntry) -> tuple[int, ...]:
+        """The strides of `frame_strides` whose frames (and poses, where the layout has them) exist for `e`;
+        stride 1 was checked above."""
+        if len(self.frame_strides) == 1:
+            return (1,)
+        index, poses = self.layout.index, self.layout.poses(e.folder, e.side)
+        ok = [1]
+        for stride in self.frame_strides[1:]:
+            frames = [e.frame + stride * f for f in self.frame_ids]
+            if min(frames) >= 0 and (poses is None or max(frames) < len(poses)) and all(
+                    index.exists(self.layout.image_path(e.folder, f, e.side)) for f in frames):
+                ok.append(stride)
+        return tuple(ok)
 
     def _mask_path(self, e: SplitEntry) -> Path:
         return self.mask_rule.mask_path(self.layout.image_path(e.folder, e.frame, e.side), self.layout.root)
@@ -242,8 +266,11 @@ class FrameTupleDataset(Dataset):
         rng = sample_rng(self.seed, epoch, index)
         flip = self.flip_augment and rng.random() < FLIP_PROBABILITY
         jitter = draw_color_jitter(rng, self.jitter_p) if self.color_augment else None
+        strides = self.strides[index]  # drawn last, so that the default (1,) leaves the stream as it was
+        stride = strides[int(rng.integers(len(strides)))] if len(strides) > 1 else 1
+        offsets = [stride * f for f in self.frame_ids]
 
-        paths = [self.layout.image_path(e.folder, e.frame + f, e.side) for f in self.frame_ids]
+        paths = [self.layout.image_path(e.folder, e.frame + f, e.side) for f in offsets]
         frames = [read_image(p) for p in paths]
         native = frames[0].shape[:2]
         expected = self.layout.native_size(e.folder, e.side)
@@ -287,7 +314,7 @@ class FrameTupleDataset(Dataset):
         pose = np.tile(np.eye(4), (len(self.frame_ids), 1, 1))
         if self.has_pose[index]:
             poses = self.layout.poses(e.folder, e.side)
-            pose = np.stack([relative_transform(poses[e.frame], poses[e.frame + f]) for f in self.frame_ids])
+            pose = np.stack([relative_transform(poses[e.frame], poses[e.frame + f]) for f in offsets])
         plane = np.zeros(4)
         if self.has_plane[index]:
             plane = self.layout.planes(e.folder, e.side)[e.frame].copy()
@@ -316,6 +343,7 @@ class FrameTupleDataset(Dataset):
             "has_plane_gt": torch.tensor(bool(self.has_plane[index])),
             "index": torch.tensor(index, dtype=torch.int64),
             "flipped": torch.tensor(bool(flip)),
+            "stride": torch.tensor(stride, dtype=torch.int64),
         }
         if self.vertical_labels:
             sample["vertical_normal"] = torch.from_numpy(vertical).float()
