@@ -180,8 +180,8 @@ def test_long_experiment_is_the_quickstart_for_longer_with_step_checkpoints(tmp_
     long = compose_config("train", ["experiment=long"], tmp_path / "l")
     for group in ("model", "loss", "optim"):
         assert long[group] == quick[group], group
-    # the same world but for twice the training drives (the Pose-CNN's step length needs the speeds' variety)
-    assert list(long.data.world.train_frames) == [120] * 20 and not quick.data.world
+    # the same world but for four times the training drives (the Pose-CNN's step length needs the speeds' variety)
+    assert list(long.data.world.train_frames) == [120] * 40 and not quick.data.world
     long_data = OmegaConf.to_container(long.data)
     long_data["world"] = {}
     assert long_data == OmegaConf.to_container(quick.data)
