@@ -10,9 +10,10 @@ defaults:
 
 # Forty training drives of 120 frames instead of the quickstart's ten (4,950 frames to render, 5.4 min here): with
 # ten, the Pose-CNN's step length regressed to the drives' mean speed (1.5-1.6x too long on slow held-out drives);
-# twenty brought metric VO from 52.5 / 49.2 % to 23.7 / 16.6 % on them, and forty gave the best normal, depth and
-# homography of the three on the held-out worlds (BENCHMARKS.md, issue 9 D, "Twenty training drives" and "Forty
-# training drives"). The quickstart keeps ten: its 20 minutes include the world's rendering.
+# twenty brought metric VO from 52.5 / 49.2 % to 23.7 / 16.6 % on them, and forty, at the same budget, the best
+# normal and depth of the three on the held-out worlds (at equal steps forty and twenty were mixed: BENCHMARKS.md,
+# issue 9 D, "Twenty training drives" and "Forty training drives"). The quickstart keeps ten: its 20 minutes
+# include the world's rendering.
 data:
   world:
     train_frames: [120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120]
