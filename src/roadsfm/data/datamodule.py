@@ -46,7 +46,8 @@ class _FramesDataModule(L.LightningDataModule):
 
     def __init__(self, height: int = 192, width: int = 640, batch_size: int = 8, num_workers: int = 2,
                  frame_ids: Sequence[int] = DEFAULT_FRAME_IDS, frame_strides: Sequence[int] = (1,),
-                 color_augment: bool = True, flip_augment: bool = True, jitter_p: float = JITTER_PROBABILITY, missing_mask: str = "error", use_masks: bool = True,
+                 color_augment: bool = True, flip_augment: bool = True, jitter_p: float = JITTER_PROBABILITY,
+                 missing_mask: str = "error", use_masks: bool = True,
                  mask_folder: str = "road_{cam}", mask_root: str | None = None, crop: Sequence[int] | None = None,
                  val_depth: bool = True, seed: int = 0, persistent_workers: bool = False,
                  pin_memory: bool = False, eval_batch_size: int | None = None,
@@ -75,7 +76,7 @@ class _FramesDataModule(L.LightningDataModule):
     def _dataset_kwargs(self, stage: str) -> dict:
         train = stage == "train"
         return dict(frame_ids=self.test_frame_ids if stage == "test" else self.frame_ids,
-                    frame_strides=self.frame_strides if train else (1,), train=train, color_augment=self.color_augment,
+                    frame_strides=self.frame_strides, train=train, color_augment=self.color_augment,  # the dataset keeps 1 for val / test
                     flip_augment=self.flip_augment, jitter_p=self.jitter_p,
                     load_depth=(not train) and self.val_depth, mask_rule=self.mask_rule,
                     missing_mask=self.missing_mask, use_masks=self.use_masks, crop=self.crop, seed=self.seed,

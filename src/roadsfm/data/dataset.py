@@ -101,9 +101,9 @@ class FrameTupleDataset(Dataset):
         frame_ids = tuple(int(f) for f in frame_ids)
         if not frame_ids or frame_ids[0] != 0 or len(set(frame_ids)) != len(frame_ids):
             raise ValueError(f"frame_ids must start with 0 (the target) and not repeat, got {frame_ids}")
-        frame_strides = tuple(sorted({int(s) for s in frame_strides}))
-        if not frame_strides or frame_strides[0] != 1:
-            raise ValueError(f"frame_strides must be positive integers and include 1, got {tuple(frame_strides)}")
+        strides = tuple(sorted({int(s) for s in frame_strides}))
+        if not strides or strides[0] != 1:
+            raise ValueError(f"frame_strides must be positive integers and include 1, got {list(frame_strides)}")
         if not entries:
             raise DatasetError("the split holds no samples")
         if crop is not None:
@@ -115,7 +115,7 @@ class FrameTupleDataset(Dataset):
         self.size = (int(height), int(width))
         self.frame_ids = frame_ids
         self.train = bool(train)
-        self.frame_strides = frame_strides if self.train else (1,)
+        self.frame_strides = strides if self.train else (1,)
         self.color_augment = bool(color_augment) and self.train
         self.flip_augment = bool(flip_augment) and self.train
         self.jitter_p = float(jitter_p)
@@ -141,13 +141,10 @@ class FrameTupleDataset(Dataset):
             for path in self.layout.calib_files(folder):
                 require_file(path, "calibration file")
         for e in self.entries:
-            for fid in self.frame_ids:
-                frame = e.frame + fid
-                path = self.layout.image_path(e.folder, frame, e.side) if frame >= 0 else None
-                if path is None or not index.exists(path):
-                    role = "target frame" if fid == 0 else f"source frame {fid:+d}"
-                    missing.append(f"  split line '{e}': {role} "
-                                   f"{path if path is not None else f'(index {frame} < 0)'} does not exist")
+            for fid, frame, path in self._missing_frames(e, self.frame_ids):
+                role = "target frame" if fid == 0 else f"source frame {fid:+d}"
+                missing.append(f"  split line '{e}': {role} "
+                               f"{path if path is not None else f'(index {frame} < 0)'} does not exist")
         if missing:
             raise MissingFileError(f"{len(missing)} image(s) needed by the split are missing, e.g.:\n"
                                    + "\n".join(missing[:10]))
@@ -200,14 +197,20 @@ class FrameTupleDataset(Dataset):
         stride 1 was checked above."""
         if len(self.frame_strides) == 1:
             return (1,)
-        index, poses = self.layout.index, self.layout.poses(e.folder, e.side)
-        ok = [1]
-        for stride in self.frame_strides[1:]:
-            frames = [e.frame + stride * f for f in self.frame_ids]
-            if min(frames) >= 0 and (poses is None or max(frames) < len(poses)) and all(
-                    index.exists(self.layout.image_path(e.folder, f, e.side)) for f in frames):
-                ok.append(stride)
-        return tuple(ok)
+        poses = self.layout.poses(e.folder, e.side)
+        return (1,) + tuple(s for s in self.frame_strides[1:]
+                            if (poses is None or e.frame + s * max(self.frame_ids) < len(poses))
+                            and not self._missing_frames(e, [s * f for f in self.frame_ids]))
+
+    def _missing_frames(self, e: SplitEntry, offsets: Sequence[int]) -> list[tuple[int, int, Path | None]]:
+        """(offset, frame, path or None below frame 0) of each frame of `e` at `offsets` whose image does not exist."""
+        missing = []
+        for fid in offsets:
+            frame = e.frame + fid
+            path = self.layout.image_path(e.folder, frame, e.side) if frame >= 0 else None
+            if path is None or not self.layout.index.exists(path):
+                missing.append((fid, frame, path))
+        return missing
 
     def _mask_path(self, e: SplitEntry) -> Path:
         return self.mask_rule.mask_path(self.layout.image_path(e.folder, e.frame, e.side), self.layout.root)
