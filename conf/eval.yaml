@@ -11,6 +11,7 @@ seed: 42
 camera_height: 1.65
 normal_prior: [0.0, -1.0, 0.0]
 ckpt_path: null
+weights: averaged   # the checkpoint's state_dict: the weight average where training kept one (callbacks.weight_averaging); `trained`: the weights training reached
 # a checkpoint of the xi = 0 ablation (experiment=monodepth2), reported beside ours in the VO table
 ablation_ckpt_path: null
 evaluations: [depth, vo, homography, ground]

@@ -88,6 +88,39 @@ def test_last_checkpoint_holds_the_latest_weights_even_without_a_new_best(tiny_w
     assert len(best) == 1 and torch.load(best[0], weights_only=False)["global_step"] == 2
 
 
+def test_weight_averaging_trains_the_real_model_and_its_checkpoint_serves_the_average(tiny_world, tmp_path):
+    from roadsfm.inference import load_model
+
+    overrides = tiny_overrides(tiny_world) + [
+        "trainer.max_epochs=2", "+trainer.max_steps=3", "+callbacks.weight_averaging._target_=roadsfm.averaging.WeightEMA",
+        "+callbacks.weight_averaging.warmup=2",  # decay 2/3, 3/4: the average lags the weights visibly
+    ]
+    train(compose_config("train", overrides, tmp_path))
+    path = tmp_path / "checkpoints" / "last.ckpt"
+    checkpoint = torch.load(path, weights_only=False)
+    assert checkpoint["global_step"] == 3 and checkpoint["averaging_state"]["n_averaged"] == 3
+    trained, average = checkpoint["current_model_state"], checkpoint["state_dict"]
+    assert trained.keys() == average.keys()
+    lagging = [k for k in trained if trained[k].is_floating_point() and not torch.equal(trained[k], average[k])]
+    assert any(k.startswith("depth_net.") for k in lagging) and any(k.startswith("pose_net.") for k in lagging)
+    model, _ = load_model(path)  # evaluate.py, predict.py and export.py: the average
+    assert all(torch.equal(v, average[k]) for k, v in model.state_dict().items())
+    model, _ = load_model(path, weights="trained")  # evaluate.py weights=trained
+    assert all(torch.equal(v, trained[k]) for k, v in model.state_dict().items())
+    with pytest.raises(ValueError, match="weights must be one of averaged, trained, got 'raw'"):
+        load_model(path, weights="raw")
+
+
+def test_the_averaged_copy_of_the_quickstart_model_is_made_with_its_compiled_loss(tmp_path):
+    from torch.optim.swa_utils import AveragedModel
+
+    cfg = compose_config("train", ["experiment=quickstart"], tmp_path)
+    model = build_model(cfg)
+    assert cfg.model.compile_photometric  # the quickstart compiles its fused photometric loss (lazily)
+    copy = AveragedModel(model, use_buffers=True)  # what WeightAveraging makes at the start of fit
+    assert sum(p.numel() for p in copy.module.parameters()) == sum(p.numel() for p in model.parameters())
+
+
 def test_ddp_spawn_two_cpu_processes(tiny_world, tmp_path):
     overrides = tiny_overrides(tiny_world) + [
         "trainer=ddp",
@@ -160,6 +193,17 @@ def test_the_quickstart_ends_within_a_20_minute_budget_for_the_whole_command(tmp
     assert cfg.trainer.max_time is None  # Lightning's Timer would count the training loop alone
     budget = hydra.utils.instantiate(cfg.callbacks.time_budget)
     assert budget.total_s == 20 * 60 and budget.margin_s == 20.0
+
+
+def test_weight_averaging_is_one_override_away_and_off_in_the_quickstart(tmp_path):
+    from roadsfm.averaging import WeightEMA
+
+    quick = compose_config("train", ["experiment=quickstart"], tmp_path / "q")
+    assert "weight_averaging" not in quick.callbacks  # measured and not kept (BENCHMARKS.md, issue 9 C)
+    cfg = compose_config("train", ["experiment=quickstart", "+callbacks.weight_averaging._target_=roadsfm.averaging.WeightEMA"],
+                         tmp_path / "a")
+    ema = hydra.utils.instantiate(cfg.callbacks.weight_averaging)
+    assert isinstance(ema, WeightEMA) and (ema.warmup, ema.max_decay) == (10.0, 0.999)
 
 
 def test_a_spent_time_budget_stops_a_real_run_after_one_step_with_a_checkpoint(tiny_world, tmp_path, caplog):

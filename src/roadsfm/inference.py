@@ -90,12 +90,21 @@ def resolve_device(device: str | torch.device) -> torch.device:
     return resolved
 
 
-def load_model(path: str | os.PathLike, device: str | torch.device = "cpu"):
+WEIGHTS = ("averaged", "trained")
+
+
+def load_model(path: str | os.PathLike, device: str | torch.device = "cpu", weights: str = "averaged"):
     """(RoadSfMModule in eval mode on `device`, ModelSpec) of a checkpoint written by train.py.
+
+    weights: "averaged", the checkpoint's state_dict: the weight average where training kept one
+    (callbacks.weight_averaging, roadsfm.averaging), the trained weights otherwise; "trained", the weights
+    training reached (the checkpoint's current_model_state where it averaged, else its state_dict).
 
     Clear errors for a missing or foreign file, a checkpoint without the project's config, and weights
     that do not fit the config they came with (checkpoint.load_checkpoint / check_compatible).
     """
+    if weights not in WEIGHTS:
+        raise ValueError(f"weights must be one of {', '.join(WEIGHTS)}, got {weights!r}")
     import hydra
     from omegaconf import OmegaConf
 
@@ -105,7 +114,10 @@ def load_model(path: str | os.PathLike, device: str | torch.device = "cpu"):
     config = OmegaConf.create(checkpoint["roadsfm_config"])
     model = hydra.utils.instantiate(config.model, loss=config.loss, optimizer=None, scheduler=None)
     check_compatible(model, checkpoint, path)
-    model.load_state_dict(checkpoint["state_dict"])
+    if weights == "trained" and "current_model_state" in checkpoint:
+        model.load_state_dict(checkpoint["current_model_state"])
+    else:
+        model.load_state_dict(checkpoint["state_dict"])
     return model.eval().to(device), spec
 
 

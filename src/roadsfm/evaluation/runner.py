@@ -73,7 +73,7 @@ def load_predictor(cfg: DictConfig, ckpt_path: str, explicit: set[str]) -> Predi
     """The Predictor of a checkpoint on cfg.device / cfg.precision. The working resolution, camera height and
     normal prior come from the checkpoint; a command-line value that contradicts it wins and is logged, and
     cfg is set to the checkpoint's values otherwise (so that the data is read at the model's resolution)."""
-    model, spec = load_model(ckpt_path, cfg.device)
+    model, spec = load_model(ckpt_path, cfg.device, weights=str(cfg.get("weights", "averaged")))
     given = {field: OmegaConf.select(cfg, key) for key, field in CHECKPOINT_KEYS if key in explicit}
     given = {k: (OmegaConf.to_container(v) if OmegaConf.is_config(v) else v) for k, v in given.items()}
     log_contradictions(spec, given, "the evaluate command line")
