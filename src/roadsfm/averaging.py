@@ -14,7 +14,11 @@ enter the average. Buffers (BatchNorm statistics) are averaged with the weights;
 
 Lightning's WeightAveraging does the rest: validation runs on the average, checkpoints hold the average
 as their `state_dict` (what evaluate.py, predict.py and export.py load) and the current weights as
-`current_model_state`, and a resumed run continues both (BENCHMARKS.md, issue 9 C, "Weight averaging").
+`current_model_state`, and a resumed run continues both.
+
+No experiment turns it on (`+callbacks.weight_averaging._target_=roadsfm.averaging.WeightEMA` does): at the
+quickstart's ~300 float32 steps it improved depth but shortened the Pose-CNN's still-growing steps, and the
+road homography lost to ORB on more held-out worlds (BENCHMARKS.md, issue 9 C, "Weight averaging").
 """
 
 from __future__ import annotations
