@@ -47,21 +47,27 @@ class Trajectory(Callback):
         self.states.append({k: v.detach().clone() for k, v in pl_module.state_dict().items()})
 
 
-def expected_average(states, warmup: float, max_decay: float) -> dict[str, torch.Tensor]:
-    average = {k: v.clone() for k, v in states[0].items()}
-    for n, state in enumerate(states[1:], start=1):
+def continued_average(average, states, first_n: int, warmup: float, max_decay: float) -> dict[str, torch.Tensor]:
+    """`average` of `first_n` earlier updates, updated by hand with each of `states` in turn."""
+    average = {k: v.clone() for k, v in average.items()}
+    for n, state in enumerate(states, start=first_n):
         decay = ema_decay(n, warmup, max_decay)
         for k, v in state.items():
             average[k] = decay * average[k] + (1 - decay) * v if v.is_floating_point() else v.clone()
     return average
 
 
-def fit(tmp_path, max_steps: int, ema: WeightEMA, ckpt_path=None, **trainer_kwargs):
+def expected_average(states, warmup: float, max_decay: float) -> dict[str, torch.Tensor]:
+    """The average of a whole trajectory: its first state copied, then one update per later state."""
+    return continued_average(states[0], states[1:], 1, warmup, max_decay)
+
+
+def fit(tmp_path, max_steps: int, ema: WeightEMA, ckpt_path=None, val_dataloaders=None, **trainer_kwargs):
     model, trajectory = Tiny(), Trajectory()
     trainer = L.Trainer(max_steps=max_steps, max_epochs=-1, callbacks=[trajectory, ema], logger=False,
                         enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False,
                         default_root_dir=tmp_path, **trainer_kwargs)
-    trainer.fit(model, train_dataloaders=batches(), ckpt_path=ckpt_path)
+    trainer.fit(model, train_dataloaders=batches(), val_dataloaders=val_dataloaders, ckpt_path=ckpt_path)
     return model, trainer, trajectory
 
 
@@ -92,11 +98,8 @@ def test_the_checkpoint_holds_the_average_and_the_trained_weights(tmp_path):
 
 def test_validation_runs_on_the_average(tmp_path):
     val = torch.utils.data.DataLoader(torch.utils.data.TensorDataset(torch.zeros(4, 3)), batch_size=4)
-    model, trajectory = Tiny(), Trajectory()
-    trainer = L.Trainer(max_steps=8, max_epochs=-1, callbacks=[trajectory, WeightEMA(warmup=4)], logger=False,
-                        enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False,
-                        num_sanity_val_steps=0, default_root_dir=tmp_path)  # validations after steps 4 and 8
-    trainer.fit(model, train_dataloaders=batches(), val_dataloaders=val)
+    model, _, trajectory = fit(tmp_path, max_steps=8, ema=WeightEMA(warmup=4), val_dataloaders=val,
+                               num_sanity_val_steps=0)  # validations after steps 4 and 8
     assert len(trajectory.states) == 8
     assert_states_equal(model.seen_in_validation, expected_average(trajectory.states, 4, 0.999))
 
@@ -112,10 +115,7 @@ def test_a_resumed_run_continues_both_the_weights_and_the_average(tmp_path):
     # training went on from the trained weights, not from the average: step 5 is the uninterrupted run's
     # (later steps see other batches: Lightning's resume does not restore a plain loader's position)
     assert_states_equal(trajectory.states[0], straight.states[4])
-    average = {k: v.clone() for k, v in half["state_dict"].items()}
-    for n, state in enumerate(trajectory.states, start=4):  # the average goes on from its own count
-        decay = ema_decay(n, 4, 0.7)
-        average = {k: decay * average[k] + (1 - decay) * v if v.is_floating_point() else v for k, v in state.items()}
+    average = continued_average(half["state_dict"], trajectory.states, 4, 4, 0.7)  # from the average's own count
     assert_states_equal(resumed.state_dict(), average)
 
 
