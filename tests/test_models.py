@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+import torch.nn.functional as F
 import torchvision
 
 from roadsfm.geometry import invert_transform, pose_vec_to_transform
@@ -370,6 +371,26 @@ def test_pose_net_translation_scale_multiplies_only_the_translation(images):
     with pytest.raises(ValueError, match="translation_scale"):
         PoseNet(translation_scale=0.0)
 
+
+
+def test_pose_net_with_a_downsampled_input_is_the_full_network_on_the_pooled_pair(images):
+    torch.manual_seed(0)
+    coarse = PoseNet(input_downsample=2).eval()
+    full = PoseNet().eval()
+    full.load_state_dict(coarse.state_dict())  # the same weights: the option adds none
+    with torch.no_grad():
+        aa_c, tr_c = coarse(*images)
+        aa_f, tr_f = full(*(F.avg_pool2d(x, 2) for x in images))
+        aa_same, _ = full(*images)
+    assert torch.equal(aa_c, aa_f) and torch.equal(tr_c, tr_f)
+    assert not torch.allclose(aa_c, aa_same)  # the pooling happened
+    assert coarse.transform(images[0], images[1], True).shape == (images[0].shape[0], 4, 4)
+
+
+@pytest.mark.parametrize("factor", [0, -2, 1.5, True, "2"])
+def test_pose_net_rejects_a_bad_input_downsample(factor):
+    with pytest.raises(ValueError, match="input_downsample must be a positive integer"):
+        PoseNet(input_downsample=factor)
 
 # --- inference copies with folded BatchNorms ----------------------------------------------------
 

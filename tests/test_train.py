@@ -188,6 +188,12 @@ def test_quickstart_experiment_builds_the_metric_start(tmp_path):
     assert 5.0 < float(depth.median()) < 20.0
 
 
+def test_the_pose_nets_coarser_input_is_one_override_away_and_off_by_default(tmp_path):
+    assert build_model(compose_config("train", ["experiment=quickstart"], tmp_path / "a")).pose_net.input_downsample == 1
+    cfg = compose_config("train", ["experiment=quickstart", "model.pose_net.input_downsample=2"], tmp_path / "b")
+    assert build_model(cfg).pose_net.input_downsample == 2
+
+
 def test_the_quickstart_ends_within_a_20_minute_budget_for_the_whole_command(tmp_path):
     cfg = compose_config("train", ["experiment=quickstart"], tmp_path)
     assert cfg.trainer.max_time is None  # Lightning's Timer would count the training loop alone

@@ -14,6 +14,7 @@ pose_net:
   pretrained: ${model.depth_net.pretrained}
   output_scale: 0.01   # Monodepth2's scaling of the pose decoder's outputs
   translation_scale: null   # a separate factor for the translation outputs; null: output_scale
+  input_downsample: 1       # average-pool the pair by this factor before the encoder; 1: the paper's full resolution
 ground_net:
   _target_: roadsfm.models.GroundNet
   num_layers: 18

@@ -8,3 +8,8 @@ scheduler:
   _partial_: true
   step_size: 15
   gamma: 0.1
+# factors on lr by module name (roadsfm.optimization), e.g. optim.lr_scale.pose_net=3; all 1: one lr (the paper)
+lr_scale:
+  depth_net: 1.0
+  pose_net: 1.0
+  ground_net: 1.0

@@ -32,6 +32,7 @@ from roadsfm.losses import (
     vertical_loss,
 )
 from roadsfm.metrics import TrainingValidationMetrics
+from roadsfm.optimization import apply_lr_scale, check_lr_scale, check_resumed_groups, parameter_groups
 from roadsfm.visualize import log_images, validation_panels
 
 SCALE_MODES = ("height", "none")
@@ -137,6 +138,9 @@ class RoadSfMModule(L.LightningModule):
             for all unflipped frames; seen flipped half the time its sign flips with the image, so under flip
             augmentation a constant roll offset gets no net gradient. False: the Ground-CNN sees the flipped
             images as the other networks do.
+        lr_scale: {module prefix: factor} on the optimizer's lr for the parameters under that submodule
+            (`pose_net`, `pose_net.encoder`, ...; roadsfm.optimization, conf/optim's `lr_scale`); None or {}:
+            one lr for all, the paper's.
     """
 
     def __init__(
@@ -156,9 +160,11 @@ class RoadSfMModule(L.LightningModule):
         ground_warmup_steps: int = 0,
         fused_photometric: bool = True,
         ground_unflipped: bool = True,
+        lr_scale: Mapping[str, float] | None = None,
     ) -> None:
         super().__init__()
         self.loss_settings = LossSettings.from_mapping(loss)
+        self.lr_scale = check_lr_scale(lr_scale)
         frame_ids = [int(f) for f in frame_ids]
         if not frame_ids or frame_ids[0] != 0 or len(set(frame_ids)) != len(frame_ids) or len(frame_ids) < 2:
             raise ValueError(f"frame_ids must start with the target 0 and list distinct source offsets, got {frame_ids}")
@@ -454,6 +460,12 @@ class RoadSfMModule(L.LightningModule):
             self.log(f"val/{name}", value, sync_dist=False)
         self.val_metrics.reset()
 
+    def on_load_checkpoint(self, checkpoint: dict) -> None:
+        # only a resumed fit restores the optimizer; loading weights for evaluation never does
+        trainer = self._trainer
+        if trainer is not None and trainer.state.fn == "fit":
+            check_resumed_groups(checkpoint, self, self.lr_scale, str(trainer.ckpt_path or "the checkpoint"))
+
     def on_save_checkpoint(self, checkpoint: dict) -> None:
         if self.build_config is not None:
             checkpoint["roadsfm_config"] = self.build_config
@@ -461,7 +473,7 @@ class RoadSfMModule(L.LightningModule):
     def configure_optimizers(self):
         if self.optimizer_factory is None:
             raise ValueError("no optimizer configured: pass optimizer=<partial taking the parameters> (conf/optim)")
-        optimizer = self.optimizer_factory(params=self.parameters())
+        optimizer = apply_lr_scale(self.optimizer_factory(params=parameter_groups(self, self.lr_scale)))
         if self.scheduler_factory is None:
             return optimizer
         scheduler = self.scheduler_factory(optimizer=optimizer)

@@ -28,7 +28,8 @@ def instantiate_group(cfg: DictConfig | None) -> list:
 def build_model(cfg: DictConfig):
     """The LightningModule from cfg.model, cfg.loss and cfg.optim (the resolved config is kept for checkpoints)."""
     model = hydra.utils.instantiate(
-        cfg.model, loss=cfg.loss, optimizer=cfg.optim.optimizer, scheduler=cfg.optim.get("scheduler")
+        cfg.model, loss=cfg.loss, optimizer=cfg.optim.optimizer, scheduler=cfg.optim.get("scheduler"),
+        lr_scale=OmegaConf.to_container(cfg.optim.lr_scale) if cfg.optim.get("lr_scale") else None,
     )
     model.build_config = {
         key: OmegaConf.to_container(cfg[key], resolve=True) for key in ("model", "loss", "optim") if key in cfg

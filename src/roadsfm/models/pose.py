@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from ..geometry import invert_transform, pose_vec_to_transform
@@ -55,7 +56,8 @@ class PoseNet(nn.Module):
     """
 
     def __init__(self, num_layers: int = 18, pretrained: bool = False, weights_path: str | None = None,
-                 output_scale: float = POSE_OUTPUT_SCALE, translation_scale: float | None = None):
+                 output_scale: float = POSE_OUTPUT_SCALE, translation_scale: float | None = None,
+                 input_downsample: int = 1):
         """output_scale: factor on the decoder's raw outputs (Monodepth2's 0.01, METHOD.md).
         translation_scale: a separate factor for the translation outputs (None: output_scale).
 
@@ -65,8 +67,15 @@ class PoseNet(nn.Module):
         at a small common scale over ~100k steps, but a metric model (the homography ties t to
         the camera height in metres) trained for a few hundred steps needs translations of about
         a metre and rotations of about 0.01 rad within ~100 steps: the CPU quickstart uses 5 and
-        0.1 (BENCHMARKS.md)."""
+        0.1 (BENCHMARKS.md).
+        input_downsample: average-pool the image pair by this integer factor before the encoder (1, the
+        default: the paper's full resolution). The motion is a few numbers for the whole pair, and the
+        Pose-CNN is about a third of a float32 training step, so a coarser input is a cheap option where
+        training time matters; it changes the method (BENCHMARKS.md, issue 9 C)."""
         super().__init__()
+        if isinstance(input_downsample, bool) or not isinstance(input_downsample, int) or input_downsample < 1:
+            raise ValueError(f"input_downsample must be a positive integer, got {input_downsample!r}")
+        self.input_downsample = input_downsample
         if not output_scale > 0:
             raise ValueError(f"output_scale must be > 0, got {output_scale}")
         if translation_scale is not None and not translation_scale > 0:
@@ -80,7 +89,10 @@ class PoseNet(nn.Module):
                 raise ValueError(f"{name} must have shape (B, 3, H, W), got {tuple(x.shape)}")
         if image_a.shape != image_b.shape:
             raise ValueError(f"image_a and image_b must have equal shapes, got {tuple(image_a.shape)}, {tuple(image_b.shape)}")
-        out = self.decoder(self.encoder(torch.cat([image_a, image_b], dim=1))[-1])
+        pair = torch.cat([image_a, image_b], dim=1)
+        if self.input_downsample > 1:
+            pair = F.avg_pool2d(pair, self.input_downsample)
+        out = self.decoder(self.encoder(pair)[-1])
         return out[:, :3], out[:, 3:]
 
     def transform(self, image_target: torch.Tensor, image_source: torch.Tensor, source_before_target: bool) -> torch.Tensor:
