@@ -13,7 +13,7 @@ same as no factors at all: one parameter group, the paper's single learning rate
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 
 import torch
 from torch import nn
@@ -43,7 +43,7 @@ def _owner(name: str, keys: list[str]) -> str | None:
     return max(matches, key=len) if matches else None
 
 
-def parameter_groups(module: nn.Module, lr_scale: Mapping[str, float]) -> list[dict] | object:
+def parameter_groups(module: nn.Module, lr_scale: Mapping[str, float]) -> list[dict] | Iterator[nn.Parameter]:
     """The `params` argument for the optimizer: all parameters in one group when lr_scale is empty,
     else one group per factor, each carrying `lr_scale` (applied by `apply_lr_scale`) and the keys it
     covers as `name`. A key that matches no parameter is refused: a typo would otherwise train at 1x."""
@@ -75,7 +75,6 @@ def apply_lr_scale(optimizer: torch.optim.Optimizer) -> torch.optim.Optimizer:
         if factor != 1.0:
             group["lr"] = group["lr"] * factor
     return optimizer
-
 
 
 def group_factors(params) -> list[float]:
