@@ -372,7 +372,6 @@ def test_pose_net_translation_scale_multiplies_only_the_translation(images):
         PoseNet(translation_scale=0.0)
 
 
-
 def test_pose_net_with_a_downsampled_input_is_the_full_network_on_the_pooled_pair(images):
     torch.manual_seed(0)
     coarse = PoseNet(input_downsample=2).eval()
@@ -391,6 +390,7 @@ def test_pose_net_with_a_downsampled_input_is_the_full_network_on_the_pooled_pai
 def test_pose_net_rejects_a_bad_input_downsample(factor):
     with pytest.raises(ValueError, match="input_downsample must be a positive integer"):
         PoseNet(input_downsample=factor)
+
 
 # --- inference copies with folded BatchNorms ----------------------------------------------------
 

@@ -83,6 +83,8 @@ def test_the_override_reaches_the_trainers_optimizer_and_survives_a_resume(tiny_
     assert sorted(g["lr"] for g in groups) == [pytest.approx(1e-4), pytest.approx(3e-4)]  # not scaled twice
 
 
+# "1": one group against the checkpoint's two (torch would fail on the count); "2": two groups against two
+# (torch would go on with the checkpoint's 3x)
 @pytest.mark.parametrize("factor", ["1", "2"])
 def test_resuming_with_other_factors_is_refused_with_the_checkpoint_named(tiny_world, tmp_path, factor):
     overrides = tiny_overrides(tiny_world) + ["+trainer.max_steps=1", "optim.lr_scale.pose_net=3"]
