@@ -386,10 +386,11 @@ def test_pose_net_with_a_downsampled_input_is_the_full_network_on_the_pooled_pai
     assert coarse.transform(images[0], images[1], True).shape == (images[0].shape[0], 4, 4)
 
 
+@pytest.mark.parametrize("net", [PoseNet, GroundNet])
 @pytest.mark.parametrize("factor", [0, -2, 1.5, True, "2"])
-def test_pose_net_rejects_a_bad_input_downsample(factor):
+def test_pose_and_ground_nets_reject_a_bad_input_downsample(net, factor):
     with pytest.raises(ValueError, match="input_downsample must be a positive integer"):
-        PoseNet(input_downsample=factor)
+        net(input_downsample=factor)
 
 
 # --- inference copies with folded BatchNorms ----------------------------------------------------

@@ -9,7 +9,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..geometry import ground_plane_from_residuals
-from .resnet import ResnetEncoder
+from .resnet import ResnetEncoder, check_input_downsample
 
 # KITTI's calibrated plane for a level camera (METHOD.md): normal up (-y), camera 1.65 m above the road.
 NORMAL_PRIOR = (0.0, -1.0, 0.0)
@@ -83,8 +83,7 @@ class GroundNet(nn.Module):
             raise ValueError(f"normal_prior must be a unit 3-vector, got {normal_prior}")
         if height_prior <= 0:
             raise ValueError(f"height_prior must be positive (metres above the road), got {height_prior}")
-        if input_downsample < 1:
-            raise ValueError(f"input_downsample must be a positive integer, got {input_downsample}")
+        self.input_downsample = check_input_downsample(input_downsample)
         grid = tuple(pool_grid) if isinstance(pool_grid, Sequence) and not isinstance(pool_grid, str) else ()
         if len(grid) != 2 or not all(isinstance(n, int) and not isinstance(n, bool) and n >= 1 for n in grid):
             raise ValueError(f"pool_grid must be two positive integers (rows, cols), got {pool_grid!r}")
@@ -97,7 +96,6 @@ class GroundNet(nn.Module):
         self.register_buffer("normal_prior", prior)
         self.height_prior = float(height_prior)
         self.register_buffer("residual_scale", torch.tensor([angle_scale, angle_scale, height_scale]), persistent=False)
-        self.input_downsample = int(input_downsample)
         # (dr, ds, dh) of the car's mounting; None keeps the paper's per-frame residuals alone
         self.mounting = nn.Parameter(torch.zeros(3)) if learn_mounting else None
 

@@ -9,7 +9,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..geometry import invert_transform, pose_vec_to_transform
-from .resnet import ResnetEncoder
+from .resnet import ResnetEncoder, check_input_downsample
 
 # Monodepth2 scales the decoder's raw outputs by 0.01 so that training starts near the identity.
 POSE_OUTPUT_SCALE = 0.01
@@ -73,9 +73,7 @@ class PoseNet(nn.Module):
         Pose-CNN is about a third of a float32 training step, so a coarser input is a cheap option where
         training time matters; it changes the method (BENCHMARKS.md, issue 9 C)."""
         super().__init__()
-        if isinstance(input_downsample, bool) or not isinstance(input_downsample, int) or input_downsample < 1:
-            raise ValueError(f"input_downsample must be a positive integer, got {input_downsample!r}")
-        self.input_downsample = input_downsample
+        self.input_downsample = check_input_downsample(input_downsample)
         if not output_scale > 0:
             raise ValueError(f"output_scale must be > 0, got {output_scale}")
         if translation_scale is not None and not translation_scale > 0:

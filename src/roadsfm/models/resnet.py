@@ -30,6 +30,13 @@ _WEIGHT_URL = "https://download.pytorch.org/models/{}"
 ENCODER_CHANNELS = {18: (64, 64, 128, 256, 512), 34: (64, 64, 128, 256, 512), 50: (64, 256, 512, 1024, 2048)}
 
 
+def check_input_downsample(factor) -> int:
+    """An encoder's input_downsample (GroundNet, PoseNet): the integer factor of the average pooling before it."""
+    if isinstance(factor, bool) or not isinstance(factor, int) or factor < 1:
+        raise ValueError(f"input_downsample must be a positive integer, got {factor!r}")
+    return factor
+
+
 def default_weights_path(num_layers: int = 18) -> Path:
     """Where torch.hub caches torchvision's ImageNet ResNet weights: <torch.hub.get_dir()>/checkpoints/<file>."""
     return Path(torch.hub.get_dir()) / "checkpoints" / WEIGHT_FILES[num_layers]
