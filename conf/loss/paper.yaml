@@ -1,8 +1,9 @@
 # The paper's E = mu E_p + lambda E_s + xi E_h exactly (Sec. 3.3; weights from Sec. 4): the default group
-# without the road depth-plane and vertical-structure terms.
+# without the road depth-plane, vertical-structure and road step-sweep terms.
 defaults:
   - default
   - _self_
 
 road_depth: 0.0
 vertical: 0.0
+step_sweep: 0.0

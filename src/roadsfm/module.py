@@ -1,8 +1,8 @@
 """The LightningModule: owns the Depth-, Pose- and Ground-CNN and the optimizer, delegates losses.
 
-E = mu E_p + lambda E_s + xi E_h (METHOD.md) + road_depth E_r + vertical E_v (losses.road_depth,
-losses.vertical: this project's additions; 0 under loss=paper). Networks may run under bf16 autocast;
-geometry and losses always run in float32.
+E = mu E_p + lambda E_s + xi E_h (METHOD.md) + road_depth E_r + vertical E_v + step_sweep E_t
+(losses.road_depth, losses.vertical, losses.step_sweep: this project's additions; 0 under loss=paper).
+Networks may run under bf16 autocast; geometry and losses always run in float32.
 """
 
 from __future__ import annotations
@@ -28,7 +28,11 @@ from roadsfm.losses import (
     min_reprojection_losses,
     reprojection_loss,
     road_depth_loss,
+    road_forward,
     smoothness_loss,
+    step_sweep_loss,
+    sweep_grids,
+    sweep_step_length,
     vertical_loss,
 )
 from roadsfm.metrics import TrainingValidationMetrics
@@ -37,7 +41,7 @@ from roadsfm.visualize import log_images, validation_panels
 
 SCALE_MODES = ("height", "none")
 NONFINITE_POLICIES = ("raise", "skip")
-LOGGED_TERMS = ("photometric", "smoothness", "homography", "road_depth", "lateral", "vertical")
+LOGGED_TERMS = ("photometric", "smoothness", "homography", "road_depth", "lateral", "vertical", "step_sweep")
 
 
 @dataclass(frozen=True)
@@ -64,6 +68,14 @@ class LossSettings:
     # The vertical-structure term E_v (losses.vertical), not in the paper: the Ground-CNN's normal
     # against the up direction of each frame's walls and poles (its label, data.vertical_labels).
     vertical: float = 0.0
+    # The road step sweep E_t (losses.step_sweep), not in the paper: the Pose-CNN's step along the road against
+    # the length whose homography best fits the road, searched over a grid with the rotation's yaw.
+    step_sweep: float = 0.0
+    step_sweep_max_m: float = 3.0
+    step_sweep_resolution_m: float = 0.1
+    step_sweep_rotation_deg: float = 1.0
+    step_sweep_rotation_resolution_deg: float = 0.25
+    step_sweep_downsample: int = 2
 
     def __post_init__(self) -> None:
         if self.scale_mode not in SCALE_MODES:
@@ -74,7 +86,12 @@ class LossSettings:
             raise ValueError(f"loss.road_depth_ramp_steps must be an integer >= 0, got {self.road_depth_ramp_steps!r}")
         if not (isinstance(self.road_depth_max_m, (int, float)) and self.road_depth_max_m > 0):
             raise ValueError(f"loss.road_depth_max_m must be > 0 metres, got {self.road_depth_max_m!r}")
-        for name in ("mu", "smoothness", "xi", "road_depth", "lateral", "vertical"):
+        if not (isinstance(self.step_sweep_downsample, int) and not isinstance(self.step_sweep_downsample, bool)
+                and self.step_sweep_downsample >= 1):
+            raise ValueError(f"loss.step_sweep_downsample must be an integer >= 1, got {self.step_sweep_downsample!r}")
+        sweep_grids(self.step_sweep_max_m, self.step_sweep_resolution_m, self.step_sweep_rotation_deg,
+                    self.step_sweep_rotation_resolution_deg)
+        for name in ("mu", "smoothness", "xi", "road_depth", "lateral", "vertical", "step_sweep"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 key = "lambda" if name == "smoothness" else name
@@ -174,16 +191,17 @@ class RoadSfMModule(L.LightningModule):
             raise ValueError(f"ground_warmup_steps must be an integer >= 0, got {ground_warmup_steps!r}")
         if not camera_height > 0:
             raise ValueError(f"camera_height must be > 0 metres, got {camera_height!r}")
+        settings = self.loss_settings
         if ground_net is None and (
-            self.loss_settings.xi > 0 or self.loss_settings.road_depth > 0 or self.loss_settings.vertical > 0
-            or self.loss_settings.scale_mode != "none"
+            settings.xi > 0 or settings.road_depth > 0 or settings.vertical > 0 or settings.step_sweep > 0
+            or settings.scale_mode != "none"
         ):
             raise ValueError(
                 "without a Ground-CNN (model.ground_net=null) the homography loss, the road depth-plane term, the "
-                "vertical-structure term and the height scale step are undefined: set loss.xi=0, loss.road_depth=0, "
-                f"loss.vertical=0 and loss.scale_mode=none (got xi={self.loss_settings.xi}, "
-                f"road_depth={self.loss_settings.road_depth}, vertical={self.loss_settings.vertical}, "
-                f"scale_mode={self.loss_settings.scale_mode!r})"
+                "vertical-structure term, the road step sweep and the height scale step are undefined: set loss.xi=0, "
+                "loss.road_depth=0, loss.vertical=0, loss.step_sweep=0 and loss.scale_mode=none (got "
+                f"xi={settings.xi}, road_depth={settings.road_depth}, vertical={settings.vertical}, "
+                f"step_sweep={settings.step_sweep}, scale_mode={settings.scale_mode!r})"
             )
         self.depth_net = depth_net
         self.pose_net = pose_net
@@ -346,6 +364,9 @@ class RoadSfMModule(L.LightningModule):
                     batch.get("road_mask_valid"), routing=s.road_depth_routing, max_plane_depth=s.road_depth_max_m,
                 ).loss
                 terms["total"] = terms["total"] + self.road_depth_weight * terms["road_depth"]
+            if self.ground_net is not None and s.step_sweep > 0:
+                terms["step_sweep"], terms["step_sweep_trusted"] = self._step_sweep_loss(target, sources, K, batch, out)
+                terms["total"] = terms["total"] + s.step_sweep * terms["step_sweep"]
             if s.lateral > 0:
                 terms["lateral"] = lateral_motion_loss(out["s_T_t"])
                 terms["total"] = terms["total"] + s.lateral * terms["lateral"]
@@ -365,6 +386,25 @@ class RoadSfMModule(L.LightningModule):
         if s.road_depth_ramp_steps == 0:
             return s.road_depth
         return s.road_depth * min(1.0, self.global_step / s.road_depth_ramp_steps)
+
+    def _step_sweep_loss(self, target, sources, K, batch, out) -> tuple[torch.Tensor, torch.Tensor]:
+        """E_t averaged over the sources, and the fraction of samples whose sweep was trusted (detached)."""
+        s = self.loss_settings
+        lengths, offsets = sweep_grids(s.step_sweep_max_m, s.step_sweep_resolution_m, s.step_sweep_rotation_deg,
+                                       s.step_sweep_rotation_resolution_deg)
+        mask = batch["road_mask"].float()
+        valid = batch.get("road_mask_valid")
+        if valid is not None:
+            mask = mask * valid.to(mask.dtype).view(-1, 1, 1, 1)
+        losses, trusted = [], []
+        for j, fid in enumerate(self.frame_ids[1:]):
+            s_T_t = out["s_T_t"][:, j]
+            forward = road_forward(out["normal"], fid < 0)
+            sweep = sweep_step_length(target, sources[:, j], K, s_T_t[:, :3, :3], forward, out["normal"], out["height"],
+                                      mask, lengths, yaw_deg=offsets, downsample=s.step_sweep_downsample)
+            losses.append(step_sweep_loss(s_T_t, sweep, forward))
+            trusted.append(sweep.trusted.float().mean())
+        return torch.stack(losses).mean(), torch.stack(trusted).mean()
 
     def _photometric_loss(self, target, sources, K, inv_K, out) -> torch.Tensor:
         """E_p: the auto-masked minimum reprojection loss of each scale's full-resolution depth, averaged over scales."""
@@ -432,6 +472,8 @@ class RoadSfMModule(L.LightningModule):
                 self.log(f"train/loss/{name}", terms[name], batch_size=batch_size)
         if "homography_pixels" in terms:
             self.log("train/homography_pixels", terms["homography_pixels"], batch_size=batch_size)
+        if "step_sweep_trusted" in terms:
+            self.log("train/step_sweep_trusted", terms["step_sweep_trusted"], batch_size=batch_size)
         if out["height"] is not None:
             self.log("train/height", out["height"].mean(), batch_size=batch_size)
         mounting = getattr(self.ground_net, "mounting", None)

@@ -1,5 +1,5 @@
 """The training losses as pure functions: photometric, smoothness, road homography, road depth-plane
-consistency, the lateral motion prior, the vertical-structure term, scale step (METHOD.md)."""
+consistency, the lateral motion prior, the vertical-structure term, the road step sweep, scale step (METHOD.md)."""
 
 from .homography import HomographyLossOutput, homography_loss
 from .photometric import (
@@ -16,6 +16,7 @@ from .motion import lateral_motion_loss, lateral_residual
 from .road_depth import ROUTINGS, RoadDepthLossOutput, road_depth_loss
 from .scale import SCALE_MODES, apply_scale, depth_scale
 from .smoothness import smoothness_loss
+from .step_sweep import StepSweep, road_forward, step_sweep_loss, sweep_grids, sweep_step_length
 from .vertical import vertical_loss
 
 __all__ = [
@@ -25,6 +26,7 @@ __all__ = [
     "SSIM_WEIGHT",
     "HomographyLossOutput",
     "RoadDepthLossOutput",
+    "StepSweep",
     "apply_scale",
     "depth_scale",
     "homography_loss",
@@ -36,7 +38,11 @@ __all__ = [
     "photometric_errors",
     "reprojection_loss",
     "road_depth_loss",
+    "road_forward",
     "smoothness_loss",
+    "step_sweep_loss",
+    "sweep_grids",
+    "sweep_step_length",
     "ssim_map",
     "vertical_loss",
 ]
