@@ -14,7 +14,9 @@ Why: in a few hundred steps the Pose-CNN learnt a nearly constant step whatever 
 issue 9 C). E_h's gradient on the step comes from bilinear sampling, a local signal, and the photometric loss
 ties the step to the depth's scale, which is still moving early in training. The sweep is a global search
 of the same road fit that E_h scores, and E_t trains only the translation's component along the road.
-Not in the paper (loss=paper leaves it at 0).
+Not in the paper (loss=paper leaves it at 0), and off by default: on the training drives, where the
+Pose-CNN's yaw is about 1 degree off, the yaw search does not mend the target, and in the quickstart E_t
+improved the depth but did not teach the Pose-CNN the speed (BENCHMARKS.md, issue 9 C).
 """
 
 from __future__ import annotations
