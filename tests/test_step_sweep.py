@@ -190,6 +190,12 @@ def test_loss_settings_refuse_a_negative_step_sweep_weight():
         LossSettings(step_sweep=-0.1)
 
 
+@pytest.mark.parametrize("value", [0, 1.5, True])
+def test_loss_settings_refuse_a_step_sweep_downsample_that_is_not_a_whole_factor(value):
+    with pytest.raises(ValueError, match="loss.step_sweep_downsample must be an integer >= 1"):
+        LossSettings(step_sweep_downsample=value)
+
+
 def test_the_step_sweep_term_trains_the_pose_cnn_alone(tiny_world, tmp_path, monkeypatch):
     # every sample's sweep trusted, with a best length of 2 m: which networks does E_t reach?
     def sweep_saying_two_metres(target, *args, **kwargs):

@@ -20,8 +20,9 @@ road_depth_max_m: 30.0     # road pixels whose plane-induced depth is beyond thi
 lateral: 0.0               # weight of E_l, the lateral motion prior (losses/motion.py): a car does not slide sideways
 vertical: 1.0              # weight of E_v (losses/vertical.py): the Ground-CNN's normal against the up direction of each
                            # frame's vertical structures (geometry/verticals.py; labels from data.vertical_labels)
-step_sweep: 0.0            # weight of E_t (losses/step_sweep.py): the Pose-CNN's step length |t| against the length whose
-                           # road homography fits best, searched along the road's forward direction, with the yaw
+step_sweep: 0.0            # weight of E_t (losses/step_sweep.py): the Pose-CNN's step along the road against the length
+                           # whose road homography fits best, searched along the road's forward direction, with the yaw;
+                           # off: it did not teach the quickstart's Pose-CNN the speed (BENCHMARKS.md, issue 9 C)
 step_sweep_max_m: 3.0      # the searched lengths: 0 to this, in metres a frame pair (KITTI: at most about 2.5 m at 10 Hz)
 step_sweep_resolution_m: 0.1
 step_sweep_rotation_deg: 1.0   # the rotation's yaw is searched over +-this around the Pose-CNN's at the best length,
