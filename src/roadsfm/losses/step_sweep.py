@@ -26,14 +26,20 @@ from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F
+from kornia.geometry.conversions import axis_angle_to_rotation_matrix
 
 from ..geometry import plane_homography, resize_intrinsics, warp_by_homography
+from ..geometry.bev import road_frame
 
 
 # Each candidate is one warp of the whole batch: a cap keeps a mistyped resolution from costing minutes a step.
 MAX_GRID = 101
 
 
+# A sweep is trusted with at least this many road pixels at the scored resolution (160x48 for the quickstart's
+# 320x96 at downsample 2: about 3 % of it) and a cost that varies by at least this fraction along the grid.
+MIN_ROAD_PIXELS = 200
+MIN_CONTRAST = 0.02
 # The smallest cost the contrast is measured against: a quarter of one 8-bit grey level, so that a road
 # without texture (costs at float rounding) is not trusted.
 COST_FLOOR = 1e-3
@@ -100,8 +106,8 @@ def sweep_step_length(
     lengths,
     yaw_deg=None,
     downsample: int = 2,
-    min_pixels: int = 200,
-    min_contrast: float = 0.02,
+    min_pixels: int = MIN_ROAD_PIXELS,
+    min_contrast: float = MIN_CONTRAST,
 ) -> StepSweep:
     """The road L1 of the target against the source warped by the plane homography, for each length of
     `lengths` (metres) along `direction`; no gradient flows.
@@ -144,13 +150,14 @@ def sweep_step_length(
                              direction.detach().float())
         R = s_R_t.detach().float()
         lengths_t = grid.to(R.dtype)
-        rows = torch.arange(b, device=R.device)
         cost, pixels = scorer(R.unsqueeze(1), lengths_t.view(1, -1).expand(b, -1))
         if yaws is not None:
-            Ry = _yaw_rotations(yaws.to(device=R.device, dtype=R.dtype)).unsqueeze(0) @ R.unsqueeze(1)
+            about_y = torch.zeros(yaws.numel(), 3, device=R.device, dtype=R.dtype)
+            about_y[:, 1] = yaws.to(device=R.device, dtype=R.dtype)
+            Ry = axis_angle_to_rotation_matrix(about_y).unsqueeze(0) @ R.unsqueeze(1)  # (B, P, 3, 3)
             start = lengths_t[cost.argmin(dim=1)]
             yaw_cost, yaw_pixels = scorer(Ry, start.view(-1, 1).expand(-1, Ry.shape[1]))
-            R = Ry[rows, yaw_cost.argmin(dim=1)]
+            R = Ry[torch.arange(b, device=R.device), yaw_cost.argmin(dim=1)]
             cost, last_pixels = scorer(R.unsqueeze(1), lengths_t.view(1, -1).expand(b, -1))
             pixels = torch.minimum(torch.minimum(pixels, yaw_pixels), last_pixels)
         best = _refined_minimum(cost, lengths_t)
@@ -174,14 +181,12 @@ def _check_offsets(offsets, name: str) -> torch.Tensor | None:
 
 def road_forward(normal: torch.Tensor, before: bool) -> torch.Tensor:
     """(B, 3) the unit vector u of frame t with the source camera's centre at -L u, for a car that drives a
-    length L along the road plane of normal (B, 3): the camera's forward axis z projected onto the plane, kept
-    for an earlier source (it was behind) and negated for a later one. T_{t->s} is then [R | L R u]."""
+    length L along the road plane of normal (B, 3): the road's forward axis (geometry.bev.road_frame's e_z),
+    kept for an earlier source (it was behind) and negated for a later one. T_{t->s} is then [R | L R u]."""
     if normal.dim() != 2 or normal.shape[1] != 3:
         raise ValueError(f"normal must have shape (B, 3), got {tuple(normal.shape)}")
     n = F.normalize(normal.detach().float(), dim=1)
-    z = torch.zeros_like(n)
-    z[:, 2] = 1.0
-    forward = F.normalize(z - (n * z).sum(dim=1, keepdim=True) * n, dim=1)
+    _, _, forward = road_frame(n, torch.ones_like(n[:, 0]))  # the axes do not depend on the height
     return forward if before else -forward
 
 
@@ -209,13 +214,6 @@ class _RoadScorer:
         pixels = weight.sum(dim=(1, 2))
         cost = (l1 * weight.unsqueeze(1)).sum(dim=(2, 3)) / pixels.clamp(min=1.0).unsqueeze(1)
         return cost, pixels
-
-
-def _yaw_rotations(angles: torch.Tensor) -> torch.Tensor:
-    """(P, 3, 3) rotations by each angle (radians) about the camera's y axis (its yaw)."""
-    c, s = torch.cos(angles), torch.sin(angles)
-    one, zero = torch.ones_like(c), torch.zeros_like(c)
-    return torch.stack([c, zero, s, zero, one, zero, -s, zero, c], dim=-1).view(-1, 3, 3)
 
 
 def _refined_minimum(cost: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
