@@ -9,6 +9,7 @@ import torchvision
 
 from roadsfm.geometry import invert_transform, pose_vec_to_transform
 from roadsfm.models import DepthNet, GroundNet, PoseNet, ResnetEncoder, default_weights_path, disp_to_depth
+from roadsfm.models.pose import local_correlation
 from roadsfm.models.resnet import fold_batchnorm
 from roadsfm.models.ground import ANGLE_RESIDUAL_SCALE, HEIGHT_RESIDUAL_SCALE, grid_pool
 
@@ -386,6 +387,85 @@ def test_pose_net_with_a_downsampled_input_is_the_full_network_on_the_pooled_pai
     assert coarse.transform(images[0], images[1], True).shape == (images[0].shape[0], 4, 4)
 
 
+@pytest.mark.parametrize("dy, dx", [(0, 0), (2, -1), (-3, 3), (1, 2)])
+def test_local_correlation_peaks_at_the_offset_that_moves_a_onto_b(dy, dx):
+    g = torch.Generator().manual_seed(3)
+    a = torch.randn(2, 8, 12, 16, generator=g)
+    b = torch.roll(a, shifts=(dy, dx), dims=(2, 3))  # b[y + dy, x + dx] = a[y, x]
+    corr = local_correlation(a, b, 3)
+    assert corr.shape == (2, 49, 12, 16)
+    inner = corr[:, :, 3:-3, 3:-3]
+    assert torch.equal(inner.argmax(dim=1), torch.full_like(inner[:, 0], (dy + 3) * 7 + (dx + 3), dtype=torch.long))
+    assert torch.allclose(inner.amax(dim=1), torch.ones(()), atol=1e-5)  # a cosine: 1 where the features match
+    assert corr.abs().max() <= 1 + 1e-5
+
+
+def test_local_correlation_counts_positions_outside_b_as_zero():
+    a, b = torch.ones(1, 2, 3, 3), torch.ones(1, 2, 3, 3)
+    corr = local_correlation(a, b, 1)
+    expected = torch.tensor([0.0, 0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 1.0, 1.0])
+    assert torch.allclose(corr[0, :, 0, 0], expected, atol=1e-6)
+
+
+def test_local_correlation_refuses_a_bad_radius_or_unequal_shapes():
+    x = torch.zeros(1, 2, 4, 4)
+    for radius in (0, -1, 1.5, True):
+        with pytest.raises(ValueError, match="radius must be a positive integer"):
+            local_correlation(x, x, radius)
+    with pytest.raises(ValueError, match="feature_a and feature_b"):
+        local_correlation(x, torch.zeros(1, 2, 4, 5), 1)
+
+
+def test_pose_net_with_correlation_starts_as_the_plain_pose_net(images):
+    torch.manual_seed(0)
+    plain = PoseNet().eval()
+    torch.manual_seed(0)
+    motion = PoseNet(correlation_radius=2).eval()
+    missing, unexpected = motion.load_state_dict(plain.state_dict(), strict=False)
+    assert not unexpected and missing and all(k.startswith(("motion.", "motion_in.")) for k in missing)
+    with torch.no_grad():
+        assert all(torch.equal(p, q) for p, q in zip(plain(*images), motion(*images)))  # the 1x1 conv starts at zero
+        motion.motion_in.weight.normal_(std=0.1)
+        moved = motion(*images)
+        swapped = motion(images[1], images[0])
+    assert not torch.allclose(moved[1], plain(*images)[1])  # once it is not zero, the correlation reaches the output
+    assert not torch.allclose(moved[1], swapped[1])
+
+
+def test_pose_net_with_correlation_trains_its_motion_branch_after_one_step(images):
+    torch.manual_seed(0)
+    net = PoseNet(correlation_radius=2, correlation_channels=4)
+    optimizer = torch.optim.Adam(net.parameters(), lr=1e-3)
+    for step in range(2):
+        optimizer.zero_grad()
+        _, translation = net(*images)
+        translation.square().sum().backward()
+        grad = net.motion.net[0].weight.grad
+        if step == 0:  # the zero 1x1 conv passes no gradient back yet, but takes one itself
+            assert net.motion_in.weight.grad.abs().sum() > 0 and (grad is None or grad.abs().sum() == 0)
+        else:
+            assert grad.abs().sum() > 0
+        optimizer.step()
+
+
+def test_pose_net_with_correlation_takes_sizes_the_strides_do_not_divide():
+    net = PoseNet(correlation_radius=1).eval()
+    x = torch.rand(1, 3, 37, 75)
+    with torch.no_grad():
+        assert net.transform(x, x.flip(-1), True).shape == (1, 4, 4)
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"correlation_radius": -1}, "correlation_radius must be a non-negative integer"),
+    ({"correlation_radius": 1.5}, "correlation_radius must be a non-negative integer"),
+    ({"correlation_radius": True}, "correlation_radius must be a non-negative integer"),
+    ({"correlation_radius": 2, "correlation_channels": 0}, "correlation_channels must be a positive integer"),
+])
+def test_pose_net_refuses_a_bad_correlation_setting(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        PoseNet(**kwargs)
+
+
 @pytest.mark.parametrize("net", [PoseNet, GroundNet])
 @pytest.mark.parametrize("factor", [0, -2, 1.5, True, "2"])
 def test_pose_and_ground_nets_reject_a_bad_input_downsample(net, factor):
@@ -431,3 +511,16 @@ def test_folded_networks_give_the_trained_networks_outputs_without_a_batchnorm(i
             for reference, out in pairs:
                 scale = reference.abs().max().clamp_min(1e-6)
                 assert ((out - reference).abs().max() / scale) < 1e-4, name
+
+
+def test_folded_pose_net_with_correlation_gives_the_trained_outputs(images):
+    torch.manual_seed(0)
+    net = PoseNet(correlation_radius=2)
+    _randomise_batchnorm_statistics(net)
+    net.eval()
+    with torch.no_grad():
+        net.motion_in.weight.normal_(std=0.1)
+        folded = fold_batchnorm(net)
+        assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in folded.modules())
+        for reference, out in zip(net(*images), folded(*images)):
+            assert ((out - reference).abs().max() / reference.abs().max()) < 1e-4

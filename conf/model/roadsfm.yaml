@@ -15,6 +15,8 @@ pose_net:
   output_scale: 0.01   # Monodepth2's scaling of the pose decoder's outputs
   translation_scale: null   # a separate factor for the translation outputs; null: output_scale
   input_downsample: 1       # average-pool the pair by this factor before the encoder; 1: the paper's full resolution
+  correlation_radius: 0     # > 0: a motion branch, the two images' local correlation over +-r cells of 4 px fed to the encoder; 0: the paper's
+  correlation_channels: 16  # the motion branch's feature width
 ground_net:
   _target_: roadsfm.models.GroundNet
   num_layers: 18

@@ -1,4 +1,8 @@
-"""The Pose-CNN: a ResNet on the 6-channel image pair and Monodepth2's pose decoder, giving T_{t->s}."""
+"""The Pose-CNN: a ResNet on the 6-channel image pair and Monodepth2's pose decoder, giving T_{t->s}.
+
+Optionally (`correlation_radius` > 0) a motion branch adds the two images' local correlation volume to the
+encoder's stride-4 level (BENCHMARKS.md, issue 9 C).
+"""
 
 from __future__ import annotations
 
@@ -14,6 +18,58 @@ from .resnet import ResnetEncoder, check_input_downsample
 # Monodepth2 scales the decoder's raw outputs by 0.01 so that training starts near the identity.
 POSE_OUTPUT_SCALE = 0.01
 POSE_DECODER_CHANNELS = 256  # Monodepth2's PoseDecoder width
+MOTION_CHANNELS = 16  # the motion branch's width: the correlation's cost is linear in it (16: ~5 % of a float32 step)
+_NORM_EPS = 1e-6
+
+
+def local_correlation(feature_a: torch.Tensor, feature_b: torch.Tensor, radius: int) -> torch.Tensor:
+    """Cosine similarity of each position of `feature_a` with the (2r+1)^2 positions of `feature_b` around it.
+
+    feature_a, feature_b: (B, C, h, w). Returns (B, (2r+1)^2, h, w) in [-1, 1], in the feature's dtype:
+    channel (dy + r) (2r + 1) + (dx + r) holds cos(a[:, :, y, x], b[:, :, y + dy, x + dx]); positions
+    outside `feature_b` count as zero vectors (similarity 0). FlowNetC's correlation layer, with the features
+    normalised per position so that its values are bounded from the first step of training.
+
+    >>> a = torch.zeros(1, 2, 3, 3); a[0, 0, 1, 1] = 1.0
+    >>> b = torch.zeros(1, 2, 3, 3); b[0, 0, 1, 2] = 1.0
+    >>> local_correlation(a, b, 1)[0, :, 1, 1].tolist()   # b's match sits one column to the right: dx = +1
+    [0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]
+    """
+    if feature_a.dim() != 4 or feature_a.shape != feature_b.shape:
+        raise ValueError(f"feature_a and feature_b must be equal (B, C, h, w) shapes, got {tuple(feature_a.shape)}, "
+                         f"{tuple(feature_b.shape)}")
+    if isinstance(radius, bool) or not isinstance(radius, int) or radius < 1:
+        raise ValueError(f"radius must be a positive integer, got {radius!r}")
+    a = F.normalize(feature_a, dim=1, eps=_NORM_EPS)
+    b = F.normalize(feature_b, dim=1, eps=_NORM_EPS)
+    h, w = a.shape[-2:]
+    b = F.pad(b, (radius, radius, radius, radius))
+    span = range(2 * radius + 1)
+    return torch.stack([(a * b[:, :, dy:dy + h, dx:dx + w]).sum(dim=1) for dy in span for dx in span], dim=1)
+
+
+class MotionFeatures(nn.Module):
+    """The correlation variant's per-image features at stride 4: two strided convs with BatchNorm, a ReLU between.
+
+    The output has no ReLU: signed features make the cosine of `local_correlation` use its whole range.
+
+    forward((B, 3, H, W) in [0, 1]) -> (B, channels, ceil(H/4), ceil(W/4)).
+    """
+
+    def __init__(self, channels: int = 16):
+        super().__init__()
+        if isinstance(channels, bool) or not isinstance(channels, int) or channels < 1:
+            raise ValueError(f"correlation_channels must be a positive integer, got {channels!r}")
+        self.net = nn.Sequential(
+            nn.Conv2d(3, channels, kernel_size=5, stride=2, padding=2, bias=False),
+            nn.BatchNorm2d(channels),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(channels, channels, kernel_size=3, stride=2, padding=1, bias=False),
+            nn.BatchNorm2d(channels),
+        )
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        return self.net(images)
 
 
 class PoseDecoder(nn.Module):
@@ -57,7 +113,8 @@ class PoseNet(nn.Module):
 
     def __init__(self, num_layers: int = 18, pretrained: bool = False, weights_path: str | None = None,
                  output_scale: float = POSE_OUTPUT_SCALE, translation_scale: float | None = None,
-                 input_downsample: int = 1):
+                 input_downsample: int = 1, correlation_radius: int = 0,
+                 correlation_channels: int = MOTION_CHANNELS):
         """output_scale: factor on the decoder's raw outputs (Monodepth2's 0.01, METHOD.md).
         translation_scale: a separate factor for the translation outputs (None: output_scale).
 
@@ -71,15 +128,31 @@ class PoseNet(nn.Module):
         input_downsample: average-pool the image pair by this integer factor before the encoder (1, the
         default: the paper's full resolution). The motion is a few numbers for the whole pair, and the
         Pose-CNN is about a third of a float32 training step, so a coarser input is a cheap option where
-        training time matters; it changes the method (BENCHMARKS.md, issue 9 C)."""
+        training time matters; it changes the method (BENCHMARKS.md, issue 9 C).
+        correlation_radius: 0 (the default, the paper's and Monodepth2's Pose-CNN) or r > 0: a motion branch
+        beside the encoder. A small CNN (`MotionFeatures`, stride 4) runs on each image alone, and the
+        `local_correlation` of the two over (2r+1)^2 offsets of up to r cells of 4 pixels enters the encoder
+        at its stride-4 level through a 1x1 conv, added to that level's feature. The conv starts at zero,
+        so the network starts as the plain Pose-CNN, and the motion is an input it can read rather than
+        something its first layers must learn to measure. It changes the method.
+        correlation_channels: the motion branch's feature channels (the correlation's cost is linear in them).
+        """
         super().__init__()
         self.input_downsample = check_input_downsample(input_downsample)
+        if isinstance(correlation_radius, bool) or not isinstance(correlation_radius, int) or correlation_radius < 0:
+            raise ValueError(f"correlation_radius must be a non-negative integer, got {correlation_radius!r}")
+        self.correlation_radius = correlation_radius
         if not output_scale > 0:
             raise ValueError(f"output_scale must be > 0, got {output_scale}")
         if translation_scale is not None and not translation_scale > 0:
             raise ValueError(f"translation_scale must be > 0 or None, got {translation_scale}")
         self.encoder = ResnetEncoder(num_layers, pretrained, num_input_images=2, weights_path=weights_path)
         self.decoder = PoseDecoder(self.encoder.num_ch_enc[-1], output_scale, translation_scale)
+        if correlation_radius:
+            self.motion = MotionFeatures(correlation_channels)
+            self.motion_in = nn.Conv2d((2 * correlation_radius + 1) ** 2, self.encoder.num_ch_enc[1], kernel_size=1)
+            nn.init.zeros_(self.motion_in.weight)
+            nn.init.zeros_(self.motion_in.bias)
 
     def forward(self, image_a: torch.Tensor, image_b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         for name, x in (("image_a", image_a), ("image_b", image_b)):
@@ -90,7 +163,16 @@ class PoseNet(nn.Module):
         pair = torch.cat([image_a, image_b], dim=1)
         if self.input_downsample > 1:
             pair = F.avg_pool2d(pair, self.input_downsample)
-        out = self.decoder(self.encoder(pair)[-1])
+        if not self.correlation_radius:
+            out = self.decoder(self.encoder(pair)[-1])
+            return out[:, :3], out[:, 3:]
+        f1 = self.encoder.stem(pair)[1]
+        # Each image's motion features in one batch; they meet only in the correlation volume.
+        m_a, m_b = self.motion(torch.cat(pair.chunk(2, dim=1), dim=0)).chunk(2, dim=0)
+        corr = local_correlation(m_a, m_b, self.correlation_radius)
+        if corr.shape[-2:] != f1.shape[-2:]:  # odd sizes round differently in the two strided paths
+            corr = F.interpolate(corr, size=f1.shape[-2:], mode="bilinear", align_corners=False)
+        out = self.decoder(self.encoder.deeper(f1 + self.motion_in(corr.to(f1.dtype)))[-1])
         return out[:, :3], out[:, 3:]
 
     def transform(self, image_target: torch.Tensor, image_source: torch.Tensor, source_before_target: bool) -> torch.Tensor:

@@ -111,6 +111,11 @@ class ResnetEncoder(nn.Module):
         self.register_buffer("input_shift", -mean / std, persistent=False)
 
     def forward(self, images: torch.Tensor) -> list[torch.Tensor]:
+        f0, f1 = self.stem(images)
+        return [f0, f1, *self.deeper(f1)]
+
+    def stem(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The first two feature levels (strides 2 and 4) of `forward`, for networks that mix inputs after them."""
         expected = 3 * self.num_input_images
         if images.dim() != 4 or images.shape[1] != expected:
             raise ValueError(f"images must have shape (B, {expected}, H, W), got {tuple(images.shape)}")
@@ -118,11 +123,13 @@ class ResnetEncoder(nn.Module):
         if self.conv1.weight.is_contiguous(memory_format=torch.channels_last):
             x = x.contiguous(memory_format=torch.channels_last)  # keep the whole encoder on oneDNN's NHWC path
         f0 = self.relu(self.bn1(self.conv1(x)))
-        f1 = self.layer1(self.maxpool(f0))
+        return f0, self.layer1(self.maxpool(f0))
+
+    def deeper(self, f1: torch.Tensor) -> list[torch.Tensor]:
+        """The last three feature levels (strides 8, 16, 32) from the stride-4 feature `f1` (B, C_1, H/4, W/4)."""
         f2 = self.layer2(f1)
         f3 = self.layer3(f2)
-        f4 = self.layer4(f3)
-        return [f0, f1, f2, f3, f4]
+        return [f2, f3, self.layer4(f3)]
 
 
 def fold_batchnorm(module: nn.Module) -> nn.Module:
