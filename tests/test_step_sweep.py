@@ -10,7 +10,7 @@ from test_losses import H, ROAD_AXES, ROAD_HEIGHT, ROAD_MASK_DEPTH, ROAD_NORMAL,
 from train_helpers import compose_config, tiny_overrides
 
 from roadsfm.bench import make_batch
-from roadsfm.geometry import invert_intrinsics, plane_depth
+from roadsfm.geometry import invert_intrinsics, plane_depth, pose_vec_to_transform
 from roadsfm.losses import road_forward, step_sweep_loss, sweep_grids, sweep_step_length
 from roadsfm.losses.step_sweep import StepSweep, _refined_minimum
 from roadsfm.module import LossSettings
@@ -130,7 +130,7 @@ def test_step_sweep_loss_trains_the_step_along_the_road_of_trusted_samples_only(
     forward = torch.tensor([[0.0, 0.0, -1.0]]).repeat(2, 1)  # later sources: frame t's points come nearer
     sweep = StepSweep(best=torch.tensor([1.2, 2.0]), cost=torch.zeros(2, 3), pixels=torch.full((2,), 500.0),
                       trusted=torch.tensor([True, False]))
-    loss = step_sweep_loss(T, sweep, forward)
+    loss = step_sweep_loss(T, sweep, forward, source_before_target=False)
     assert torch.isclose(loss, torch.tensor(0.2))
     loss.backward()
     assert torch.allclose(t.grad[0], torch.tensor([0.0, 0.0, 1.0]))  # descending lengthens the step towards 1.2 m
@@ -142,7 +142,7 @@ def test_step_sweep_loss_turns_a_backward_step_forward():
     t, T = _transforms([[0.0, 0.0, 1.0]])
     forward = torch.tensor([[0.0, 0.0, -1.0]])
     sweep = StepSweep(torch.tensor([1.0]), torch.zeros(1, 3), torch.full((1,), 500.0), torch.tensor([True]))
-    loss = step_sweep_loss(T, sweep, forward)
+    loss = step_sweep_loss(T, sweep, forward, source_before_target=False)
     assert torch.isclose(loss, torch.tensor(2.0))
     loss.backward()
     assert float(t.grad[0, 2]) > 0  # descending moves t_z towards -1 m
@@ -152,13 +152,29 @@ def test_step_sweep_loss_ignores_the_translation_across_the_road():
     t, T = _transforms([[0.3, -0.05, -1.0]])
     forward = torch.tensor([[0.0, 0.0, -1.0]])
     sweep = StepSweep(torch.tensor([1.0]), torch.zeros(1, 3), torch.full((1,), 500.0), torch.tensor([True]))
-    assert float(step_sweep_loss(T, sweep, forward)) == pytest.approx(0.0, abs=1e-7)
+    assert float(step_sweep_loss(T, sweep, forward, source_before_target=False)) == pytest.approx(0.0, abs=1e-7)
+
+
+@pytest.mark.parametrize("before", [True, False])
+def test_step_sweep_loss_gives_t_dot_r_u_and_no_gradient_to_the_pose_cnns_rotation(before):
+    # the Pose-CNN's raw output [R_n | t_n] (a 1.1 deg yaw, a lateral step); s_T_t is its inverse for a later source
+    axis_angle = torch.tensor([[0.001, 0.02, 0.002]], requires_grad=True)
+    translation = torch.tensor([[0.05, 0.01, -0.9]], requires_grad=True)
+    T = pose_vec_to_transform(axis_angle, translation, invert=not before)
+    forward = torch.tensor([[0.0, 0.0, -1.0 if not before else 1.0]])
+    sweep = StepSweep(torch.tensor([0.7]), torch.zeros(1, 3), torch.full((1,), 500.0), torch.tensor([True]))
+    loss = step_sweep_loss(T, sweep, forward, source_before_target=before)
+    along = float((T[0, :3, 3] * (T[0, :3, :3] @ forward[0])).sum())
+    assert float(loss) == pytest.approx(abs(along - 0.7), abs=1e-6)
+    loss.backward()
+    assert axis_angle.grad.abs().max() < 1e-6  # through the inverse, t . sg(R) u would give the yaw 0.05 here
+    assert translation.grad.abs().max() > 0.9
 
 
 def test_step_sweep_loss_without_a_trusted_sample_is_a_zero_that_carries_gradient():
     t, T = _transforms([[0.0, 0.0, -1.0]])
     sweep = StepSweep(torch.tensor([1.5]), torch.zeros(1, 3), torch.zeros(1), torch.tensor([False]))
-    loss = step_sweep_loss(T, sweep, torch.tensor([[0.0, 0.0, -1.0]]))
+    loss = step_sweep_loss(T, sweep, torch.tensor([[0.0, 0.0, -1.0]]), source_before_target=False)
     assert loss == 0 and loss.requires_grad
 
 

@@ -402,7 +402,7 @@ class RoadSfMModule(L.LightningModule):
             forward = road_forward(out["normal"], fid < 0)
             sweep = sweep_step_length(target, sources[:, j], K, s_T_t[:, :3, :3], forward, out["normal"], out["height"],
                                       mask, lengths, yaw_deg=offsets, downsample=s.step_sweep_downsample)
-            losses.append(step_sweep_loss(s_T_t, sweep, forward))
+            losses.append(step_sweep_loss(s_T_t, sweep, forward, source_before_target=fid < 0))
             trusted.append(sweep.trusted.float().mean())
         return torch.stack(losses).mean(), torch.stack(trusted).mean()
 

@@ -28,7 +28,7 @@ import torch
 import torch.nn.functional as F
 from kornia.geometry.conversions import axis_angle_to_rotation_matrix
 
-from ..geometry import plane_homography, resize_intrinsics, warp_by_homography
+from ..geometry import invert_transform, plane_homography, resize_intrinsics, warp_by_homography
 from ..geometry.bev import road_frame
 
 
@@ -231,14 +231,26 @@ def _refined_minimum(cost: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
     return torch.where((k == inner), refined, grid[k])
 
 
-def step_sweep_loss(s_T_t: torch.Tensor, sweep: StepSweep, direction: torch.Tensor) -> torch.Tensor:
+def step_sweep_loss(s_T_t: torch.Tensor, sweep: StepSweep, direction: torch.Tensor, source_before_target: bool) -> torch.Tensor:
     """E_t: the mean over the trusted samples of | t . R u - L* | (metres), with [R | t] = s_T_t (B, 4, 4) and u the
     (B, 3) direction the sweep searched along (`road_forward`); an exact 0 tied to the graph when none is trusted.
 
     The translation's component along the road, not its length: a length has no sign, and a Pose-CNN that
     starts out driving backwards would have its wrong step lengthened (BENCHMARKS.md, issue 9 C).
+
+    E_t trains the translation alone, never the rotation. The Pose-CNN outputs T_{later->earlier}, and
+    s_T_t is its inverse for a source after the target (`PoseNet.transform`), whose translation -R_n^T t_n
+    carries the network's rotation R_n: t . sg(R) u would pass that rotation a gradient, pulling the yaw to
+    align the lateral step with the road (it left the long run's Pose-CNN with a yaw gain of about 0,
+    BENCHMARKS.md, issue 9 D). So for such a source the same value is taken as -t_n . u, with t_n the
+    translation of t_T_s = inv(s_T_t), which is the network's own output: R(w) R(w)^T t_n = t_n for every
+    axis-angle w, so no gradient reaches w.
     """
-    road = (s_T_t[:, :3, :3].detach() @ direction.detach().to(s_T_t.dtype).unsqueeze(-1)).squeeze(-1)
-    along = (s_T_t[:, :3, 3] * road).sum(dim=1)
+    if source_before_target:
+        road = (s_T_t[:, :3, :3].detach() @ direction.detach().to(s_T_t.dtype).unsqueeze(-1)).squeeze(-1)
+        along = (s_T_t[:, :3, 3] * road).sum(dim=1)
+    else:
+        own = invert_transform(s_T_t)[:, :3, 3]
+        along = -(own * direction.detach().to(own.dtype)).sum(dim=1)
     w = sweep.trusted.to(along.dtype)
     return ((along - sweep.best.to(along.dtype)).abs() * w).sum() / w.sum().clamp(min=1.0)
