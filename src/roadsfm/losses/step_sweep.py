@@ -241,8 +241,8 @@ def step_sweep_loss(s_T_t: torch.Tensor, sweep: StepSweep, direction: torch.Tens
     E_t trains the translation alone, never the rotation. The Pose-CNN outputs T_{later->earlier}, and
     s_T_t is its inverse for a source after the target (`PoseNet.transform`), whose translation -R_n^T t_n
     carries the network's rotation R_n: t . sg(R) u would pass that rotation a gradient, pulling the yaw to
-    align the lateral step with the road (the Pose-CNNs of the runs with that form hardly turned: a yaw gain
-    of about 0, BENCHMARKS.md, issue 9 D). So for such a source the same value is taken as -t_n . u, with t_n the
+    align the lateral step with the road. (Runs with E_t hardly turn, yaw gain about 0, with this form or
+    that one: BENCHMARKS.md, issue 9 D.) So for such a source the same value is taken as -t_n . u, with t_n the
     translation of t_T_s = inv(s_T_t), which is the network's own output: R(w) R(w)^T t_n = t_n for every
     axis-angle w, so no gradient reaches w.
     """
