@@ -13,7 +13,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..geometry import invert_transform, pose_vec_to_transform
-from .resnet import ResnetEncoder, check_input_downsample
+from .resnet import ResnetEncoder, check_input_downsample, check_positive_int
 
 # Monodepth2 scales the decoder's raw outputs by 0.01 so that training starts near the identity.
 POSE_OUTPUT_SCALE = 0.01
@@ -38,8 +38,7 @@ def local_correlation(feature_a: torch.Tensor, feature_b: torch.Tensor, radius: 
     if feature_a.dim() != 4 or feature_a.shape != feature_b.shape:
         raise ValueError(f"feature_a and feature_b must be equal (B, C, h, w) shapes, got {tuple(feature_a.shape)}, "
                          f"{tuple(feature_b.shape)}")
-    if isinstance(radius, bool) or not isinstance(radius, int) or radius < 1:
-        raise ValueError(f"radius must be a positive integer, got {radius!r}")
+    check_positive_int(radius, "radius")
     a = F.normalize(feature_a, dim=1, eps=_NORM_EPS)
     b = F.normalize(feature_b, dim=1, eps=_NORM_EPS)
     h, w = a.shape[-2:]
@@ -56,10 +55,9 @@ class MotionFeatures(nn.Module):
     forward((B, 3, H, W) in [0, 1]) -> (B, channels, ceil(H/4), ceil(W/4)).
     """
 
-    def __init__(self, channels: int = 16):
+    def __init__(self, channels: int = MOTION_CHANNELS):
         super().__init__()
-        if isinstance(channels, bool) or not isinstance(channels, int) or channels < 1:
-            raise ValueError(f"correlation_channels must be a positive integer, got {channels!r}")
+        check_positive_int(channels, "correlation_channels")
         self.net = nn.Sequential(
             nn.Conv2d(3, channels, kernel_size=5, stride=2, padding=2, bias=False),
             nn.BatchNorm2d(channels),
@@ -139,9 +137,7 @@ class PoseNet(nn.Module):
         """
         super().__init__()
         self.input_downsample = check_input_downsample(input_downsample)
-        if isinstance(correlation_radius, bool) or not isinstance(correlation_radius, int) or correlation_radius < 0:
-            raise ValueError(f"correlation_radius must be a non-negative integer, got {correlation_radius!r}")
-        self.correlation_radius = correlation_radius
+        self.correlation_radius = check_positive_int(correlation_radius, "correlation_radius", minimum=0)
         if not output_scale > 0:
             raise ValueError(f"output_scale must be > 0, got {output_scale}")
         if translation_scale is not None and not translation_scale > 0:
@@ -164,15 +160,16 @@ class PoseNet(nn.Module):
         if self.input_downsample > 1:
             pair = F.avg_pool2d(pair, self.input_downsample)
         if not self.correlation_radius:
-            out = self.decoder(self.encoder(pair)[-1])
-            return out[:, :3], out[:, 3:]
-        f1 = self.encoder.stem(pair)[1]
-        # Each image's motion features in one batch; they meet only in the correlation volume.
-        m_a, m_b = self.motion(torch.cat(pair.chunk(2, dim=1), dim=0)).chunk(2, dim=0)
-        corr = local_correlation(m_a, m_b, self.correlation_radius)
-        if corr.shape[-2:] != f1.shape[-2:]:  # odd sizes round differently in the two strided paths
-            corr = F.interpolate(corr, size=f1.shape[-2:], mode="bilinear", align_corners=False)
-        out = self.decoder(self.encoder.deeper(f1 + self.motion_in(corr.to(f1.dtype)))[-1])
+            deepest = self.encoder(pair)[-1]
+        else:
+            f1 = self.encoder.stem(pair)[1]
+            # Each image's motion features in one batch; they meet only in the correlation volume.
+            m_a, m_b = self.motion(torch.cat(pair.chunk(2, dim=1), dim=0)).chunk(2, dim=0)
+            corr = local_correlation(m_a, m_b, self.correlation_radius)
+            if corr.shape[-2:] != f1.shape[-2:]:  # odd sizes round differently in the two strided paths
+                corr = F.interpolate(corr, size=f1.shape[-2:], mode="bilinear", align_corners=False)
+            deepest = self.encoder.deeper(f1 + self.motion_in(corr.to(f1.dtype)))[-1]
+        out = self.decoder(deepest)
         return out[:, :3], out[:, 3:]
 
     def transform(self, image_target: torch.Tensor, image_source: torch.Tensor, source_before_target: bool) -> torch.Tensor:

@@ -30,11 +30,17 @@ _WEIGHT_URL = "https://download.pytorch.org/models/{}"
 ENCODER_CHANNELS = {18: (64, 64, 128, 256, 512), 34: (64, 64, 128, 256, 512), 50: (64, 256, 512, 1024, 2048)}
 
 
+def check_positive_int(value, name: str, minimum: int = 1) -> int:
+    """`value` if it is an int (not a bool) of at least `minimum`, else a ValueError naming `name`."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        kind = {0: "a non-negative integer", 1: "a positive integer"}.get(minimum, f"an integer >= {minimum}")
+        raise ValueError(f"{name} must be {kind}, got {value!r}")
+    return value
+
+
 def check_input_downsample(factor) -> int:
     """An encoder's input_downsample (GroundNet, PoseNet): the integer factor of the average pooling before it."""
-    if isinstance(factor, bool) or not isinstance(factor, int) or factor < 1:
-        raise ValueError(f"input_downsample must be a positive integer, got {factor!r}")
-    return factor
+    return check_positive_int(factor, "input_downsample")
 
 
 def default_weights_path(num_layers: int = 18) -> Path:
