@@ -8,11 +8,14 @@ import sys
 from pathlib import Path
 
 import hydra
+import numpy as np
 from omegaconf import OmegaConf
 import pytest
 import torch
 from train_helpers import REPO, WeightChanges, compose_config, tiny_overrides
 
+from roadsfm.data.synthetic.world import SequenceWorld
+from roadsfm.evaluation.odometry import relative_yaw_deg
 from roadsfm.training import build_model, train
 
 
@@ -230,7 +233,8 @@ def test_long_experiment_is_the_quickstart_for_longer_with_step_checkpoints(tmp_
     long = compose_config("train", ["experiment=long"], tmp_path / "l")
     for group in ("model", "loss", "optim"):
         assert long[group] == quick[group], group
-    # the same world but for four times the training drives (the Pose-CNN's step length needs the speeds' variety)
+    # the same kind of world (another seed) with four times the training drives (the Pose-CNN's step length needs the
+    # speeds' variety)
     assert list(long.data.world.train_frames) == [120] * 40 and not quick.data.world
     long_data = OmegaConf.to_container(long.data)
     long_data["world"] = {}
@@ -242,6 +246,18 @@ def test_long_experiment_is_the_quickstart_for_longer_with_step_checkpoints(tmp_
     assert long.callbacks.step_checkpoint.dirpath == str(tmp_path / "l" / "checkpoints")
     decay = hydra.utils.instantiate(long.callbacks.budget_decay)
     assert (decay.at, decay.gamma) == (0.9, 0.1) and "budget_decay" not in quick.callbacks
+
+
+def test_long_experiments_training_drives_turn_right_as_often_as_left(tmp_path):
+    """experiment=long's world is chosen for its turns: its forty drives turn right on as many frame pairs as left
+    (within 5 %), where the quickstart's seed with forty drives turned left on 43 % more (BENCHMARKS.md, issue 9 D)."""
+    world = hydra.utils.instantiate(compose_config("train", ["experiment=long"], tmp_path).data).world_config()
+    right = left = 0
+    for index in world.split_sequences()["train"]:
+        poses = SequenceWorld(world, index, world.all_frames[index]).trajectory.world_T_cam
+        yaw = relative_yaw_deg((np.linalg.inv(poses[:-1]) @ poses[1:])[:, :3, :3])
+        right, left = right + int((yaw > 0.3).sum()), left + int((yaw < -0.3).sum())
+    assert right > 900 and left > 900 and abs(right - left) <= 0.05 * max(right, left), (right, left)
 
 
 def test_slurm_launcher_config_composes(tmp_path):

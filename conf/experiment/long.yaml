@@ -16,6 +16,11 @@ defaults:
 # include the world's rendering.
 data:
   world:
+    # The world's seed (the quickstart's is 2024): 2041's forty drives turn right on 1,030 pairs and left on 1,001
+    # (|yaw| > 0.3 deg), with the same speeds (0.87 +- 0.34 m a frame); 2024's forty turned right on 668 and left on
+    # 957, and long33 trained on them under-turned right turns (yaw gain 0.66 against 1.01 for left turns;
+    # BENCHMARKS.md, issue 9 D, "A turn-balanced training world").
+    seed: 2041
     train_frames: [120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120]
 trainer:
   max_epochs: 1000
