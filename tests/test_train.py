@@ -8,7 +8,6 @@ import sys
 from pathlib import Path
 
 import hydra
-import numpy as np
 from omegaconf import OmegaConf
 import pytest
 import torch
@@ -16,6 +15,7 @@ from train_helpers import REPO, WeightChanges, compose_config, tiny_overrides
 
 from roadsfm.data.synthetic.world import SequenceWorld
 from roadsfm.evaluation.odometry import relative_yaw_deg
+from roadsfm.geometry.pose import relative_transform
 from roadsfm.training import build_model, train
 
 
@@ -255,7 +255,7 @@ def test_long_experiments_training_drives_turn_right_as_often_as_left(tmp_path):
     right = left = 0
     for index in world.split_sequences()["train"]:
         poses = SequenceWorld(world, index, world.all_frames[index]).trajectory.world_T_cam
-        yaw = relative_yaw_deg((np.linalg.inv(poses[:-1]) @ poses[1:])[:, :3, :3])
+        yaw = relative_yaw_deg(relative_transform(poses[1:], poses[:-1])[:, :3, :3])  # camera i + 1 in camera i
         right, left = right + int((yaw > 0.3).sum()), left + int((yaw < -0.3).sum())
     assert right > 900 and left > 900 and abs(right - left) <= 0.05 * max(right, left), (right, left)
 
