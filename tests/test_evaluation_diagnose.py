@@ -22,10 +22,17 @@ from roadsfm.evaluation.diagnose import (
     tilt_normals,
     plane_diagnosis,
     road_ahead_pitch_deg,
+    motion_yaw_deg,
     rotation_errors_deg,
+    yaw_diagnosis,
     yaw_statistics,
+    yawed_pose,
 )
 from roadsfm.evaluation.ground import normal_tilts_deg
+from roadsfm.evaluation.odometry import relative_yaw_deg
+from roadsfm.geometry.pose import relative_transform
+from roadsfm.models import DepthNet, PoseNet
+from roadsfm.module import RoadSfMModule
 
 KITTI_GT = Path(__file__).parent / "fixtures" / "kitti_odometry" / "gt"
 
@@ -329,3 +336,80 @@ def test_command_line_overrides_name_their_config_keys():
 
     assert override_keys(["data.height=96", "+data.root=/w", "~callbacks.x", "camera_height=1.7"]) == {
         "data.height", "data.root", "callbacks.x", "camera_height"}
+
+
+def yaw_drive(yaw_deg: float, n: int = 3, step: float = 1.0) -> np.ndarray:
+    """Camera-to-world poses (n, 4, 4) of a drive turning by yaw_deg a frame (right for positive), a step a frame."""
+    poses, heading, position = [], 0.0, np.zeros(3)
+    for _ in range(n):
+        T = np.eye(4)
+        c, s = math.cos(heading), math.sin(heading)
+        T[:3, :3] = [[c, 0, s], [0, 1, 0], [-s, 0, c]]
+        T[:3, 3] = position
+        poses.append(T)
+        position = position + step * T[:3, 2]
+        heading += math.radians(yaw_deg)
+    return np.stack(poses)
+
+
+def test_yawed_pose_turns_the_motion_by_the_offset_for_the_source_before_and_after():
+    poses = yaw_drive(0.7)
+    assert relative_yaw_deg(np.linalg.inv(poses[:1]) @ poses[1:2])[0] == pytest.approx(0.7)  # right is positive
+    for fid in (-1, 1):
+        T = torch.from_numpy(relative_transform(poses[1][None], poses[1 + fid][None])).float()  # T_{t->s}, t = 1
+        assert motion_yaw_deg(T, fid).item() == pytest.approx(0.7, abs=1e-4)
+        turned = yawed_pose(T, fid, -0.3)
+        assert motion_yaw_deg(turned, fid).item() == pytest.approx(0.4, abs=1e-4)
+        # camera s turns where it stands: its centre in the target's frame does not move
+        centre = lambda X: (-X[0, :3, :3].T @ X[0, :3, 3])
+        assert torch.allclose(centre(turned), centre(T), atol=1e-6)
+    with pytest.raises(ValueError, match="frame_id 0"):
+        motion_yaw_deg(T, 0)
+
+
+class TrueMotionModel:
+    """A RoadSfMModule's photometric loss, answering each batch with its GT depth and GT poses, their yaw
+    turned by bias_deg a frame (a Pose-CNN that over-turns right by that much)."""
+
+    def __init__(self, batches, bias_deg: float = 0.0):
+        module = RoadSfMModule(DepthNet(num_layers=18), PoseNet(num_layers=18), None,
+                               loss={"xi": 0, "road_depth": 0, "scale_mode": "none"})
+        self.photometric_loss = module.photometric_loss
+        self.answers = iter([
+            (torch.stack([yawed_pose(b["pose_gt"][:, j], f, bias_deg) for j, f in ((1, -1), (2, 1))], dim=1),
+             torch.where(b["depth_gt"] > 0, b["depth_gt"], torch.full_like(b["depth_gt"], 1000.0)))
+            for b in batches])
+
+    def __call__(self, images):
+        T, depth = next(self.answers)
+        return {"s_T_t": T, "depth": [depth]}
+
+
+def test_yaw_diagnosis_of_the_truth_is_lowest_at_zero_and_finds_a_pose_cnns_bias(val_batches):
+    offsets = [-0.8, -0.6, -0.4, -0.2, 0.0, 0.2, 0.4, 0.6, 0.8]
+    exact = yaw_diagnosis(TrueMotionModel(val_batches), val_batches, [0, -1, 1], offsets)
+    biased = yaw_diagnosis(TrueMotionModel(val_batches, bias_deg=0.4), val_batches, [0, -1, 1], offsets)
+    groups = [g for g, r in exact["groups"].items() if r["pairs"]]
+    assert exact["samples"] == 4 and sum(exact["groups"][g]["pairs"] for g in groups) >= 2
+    for g in groups:
+        truth, off = exact["groups"][g], biased["groups"][g]
+        assert truth["pose_cnn_yaw_error_deg"] == pytest.approx(0.0, abs=1e-3)
+        assert off["pose_cnn_yaw_error_deg"] == pytest.approx(0.4, abs=1e-3)
+        for condition in ("predicted", "true pose", "true pose and depth"):
+            assert abs(truth["landscape"][condition]["min_offset_deg"]) < 0.1, (g, condition)
+        # the true pose does not depend on the Pose-CNN (up to the auto-mask's random 1e-5 tie-breaker and rounding)
+        assert off["landscape"]["true pose"]["loss"] == pytest.approx(truth["landscape"]["true pose"]["loss"], abs=2e-6)
+        # the biased pose's loss is the truth's, shifted: it is lowest where the bias is taken back
+        assert off["landscape"]["predicted"]["min_offset_deg"] == pytest.approx(-0.4, abs=0.1)
+        loss = truth["landscape"]["true pose and depth"]["loss"]
+        assert loss[0] > loss[4] and loss[-1] > loss[4]
+
+
+def test_yaw_diagnosis_needs_ground_truth_poses_and_leaves_the_true_depth_out_without_it(val_batches):
+    batch = dict(val_batches[0])
+    batch["has_depth_gt"] = torch.zeros_like(batch["has_depth_gt"])
+    result = yaw_diagnosis(TrueMotionModel([batch]), [batch], [0, -1, 1], [0.0])
+    assert all(set(r["landscape"]) == {"predicted", "true pose"} for r in result["groups"].values() if r["pairs"])
+    batch["has_pose_gt"] = torch.zeros_like(batch["has_pose_gt"])
+    with pytest.raises(ValueError, match="needs GT poses"):
+        yaw_diagnosis(TrueMotionModel([batch]), [batch], [0, -1, 1], [0.0])

@@ -341,7 +341,7 @@ class RoadSfMModule(L.LightningModule):
             target, sources = images[:, 0], images[:, 1:]
             K, inv_K = batch["K"].float(), batch["inv_K"].float()
             terms = {
-                "photometric": self._photometric_loss(target, sources, K, inv_K, out),
+                "photometric": self.photometric_loss(target, sources, K, inv_K, out),
                 "smoothness": self._smoothness_loss(target, out["disp"]),
             }
             if self.ground_net is not None:
@@ -406,8 +406,12 @@ class RoadSfMModule(L.LightningModule):
             trusted.append(sweep.trusted.float().mean())
         return torch.stack(losses).mean(), torch.stack(trusted).mean()
 
-    def _photometric_loss(self, target, sources, K, inv_K, out) -> torch.Tensor:
-        """E_p: the auto-masked minimum reprojection loss of each scale's full-resolution depth, averaged over scales."""
+    def photometric_loss(self, target, sources, K, inv_K, out) -> torch.Tensor:
+        """E_p: the auto-masked minimum reprojection loss of each scale's full-resolution depth, averaged over scales.
+
+        target (B, 3, H, W), sources (B, S, 3, H, W), K / inv_K (B, 3, 3); out holds "depth" (a list of
+        (B, 1, H, W) full-resolution depths, `forward`'s) and "s_T_t" (B, S, 4, 4). `diagnose yaw` calls it
+        with poses and depths of its own."""
         s = self.loss_settings
         # the unwarped sources' error does not depend on the scale: computed once, not once per scale
         identity = identity_error(target, sources, s.alpha) if s.automask else None

@@ -9,6 +9,8 @@ KITTI-format trajectories (KITTI's GT or a synthetic world's), the spread a Grou
 much the drives turn (the per-frame yaw a Pose-CNN has to learn).
 `... homography CKPT [overrides]` splits a checkpoint's road homography error on evaluate.py's synthetic
 test sequences into its plane, rotation and translation parts (homography_error_budget).
+`... yaw CKPT [overrides]` scans the photometric loss over the ego-motion's yaw on straight pairs and turns, under
+the predicted and the true pose and depth: whether the loss or the Pose-CNN puts a yaw bias where it is.
 `... readout CKPT --fit WORLD --test WORLD [WORLD ...]` asks how well the Ground-CNN's pooled features carry
 each frame's true pitch and roll on new roads (evaluation/readout.py).
 """
@@ -307,6 +309,133 @@ def plane_diagnosis(model, batches: Iterable[Mapping[str, torch.Tensor]], frame_
     return {"samples": samples, "tilt": tilt, "offsets_deg": list(offsets_deg), "ground": ground, "frames": frames}
 
 
+# Yaw offsets (degrees a frame) of the ego-motion scanned by `diagnose yaw`: the Pose-CNN's biases on straight
+# held-out pairs have been -0.01..-0.08 deg a pair, its turns' errors up to 0.2 deg (BENCHMARKS.md, issue 9 D).
+DEFAULT_YAW_OFFSETS_DEG = tuple(np.round(np.arange(-0.3, 0.301, 0.05), 2).tolist())
+# How the pairs are grouped by the true yaw of the motion (deg a frame): straight below the first, a turn beyond
+# the second (BENCHMARKS' yaw splits).
+STRAIGHT_YAW_DEG, TURN_YAW_DEG = 0.25, 0.5
+# Where the synthetic world has no surface (sky, depth 0), the true-depth landscape puts it this far (m).
+SKY_DEPTH_M = 1000.0
+YAW_CONDITIONS = ("predicted", "true pose", "true pose and depth")
+
+
+def _yaw_rotation(angle_rad: torch.Tensor) -> torch.Tensor:
+    """(B, 4, 4) rotations about the camera's y axis by angle_rad (B,): yaw angle_rad in the sense of
+    odometry.relative_yaw_deg."""
+    c, s = torch.cos(angle_rad), torch.sin(angle_rad)
+    R = torch.eye(4, dtype=angle_rad.dtype, device=angle_rad.device).repeat(len(angle_rad), 1, 1)
+    R[:, 0, 0], R[:, 0, 2], R[:, 2, 0], R[:, 2, 2] = c, s, -s, c
+    return R
+
+
+def motion_yaw_deg(s_T_t: torch.Tensor, frame_id: int) -> torch.Tensor:
+    """The ego-motion's yaw (B,) in degrees a frame, positive turning right (odometry.relative_yaw_deg), from
+    T_{t->s} (B, 4, 4) of the source at frame_id (frame s = t + frame_id, frame_id != 0)."""
+    _check_T(s_T_t, "s_T_t")
+    if frame_id == 0:
+        raise ValueError("frame_id 0 is the target itself: no motion")
+    R = s_T_t[:, :3, :3].double()
+    yaw = torch.rad2deg(torch.atan2(R[:, 0, 2], R[:, 2, 2]))  # R = R_s^T R_t: the turn from s to t
+    return (-yaw / frame_id).to(s_T_t.dtype)
+
+
+def yawed_pose(s_T_t: torch.Tensor, frame_id: int, offset_deg: float) -> torch.Tensor:
+    """T_{t->s} (B, 4, 4) with camera s turned about its own y axis, where it stands, so that the ego-motion's
+    yaw (motion_yaw_deg) grows by offset_deg a frame."""
+    _check_T(s_T_t, "s_T_t")
+    angle = torch.full((s_T_t.shape[0],), -frame_id * math.radians(offset_deg), dtype=s_T_t.dtype, device=s_T_t.device)
+    return _yaw_rotation(angle) @ s_T_t
+
+
+def _parabola_min(offsets: Sequence[float], loss: np.ndarray) -> float:
+    """Where a parabola through the lowest grid point and its two neighbours is lowest (the grid point at an
+    end of the grid, or where the three do not bend upwards)."""
+    i = int(np.argmin(loss))
+    if i == 0 or i == len(loss) - 1:
+        return float(offsets[i])
+    (x0, x1, x2), (y0, y1, y2) = offsets[i - 1:i + 2], loss[i - 1:i + 2]
+    denom = (x0 - x1) * (x0 - x2) * (x1 - x2)
+    a = (x2 * (y1 - y0) + x1 * (y0 - y2) + x0 * (y2 - y1)) / denom
+    b = (x2**2 * (y0 - y1) + x1**2 * (y2 - y0) + x0**2 * (y1 - y2)) / denom
+    return float(offsets[i]) if a <= 0 else float(np.clip(-b / (2 * a), x0, x2))
+
+
+def yaw_diagnosis(model, batches: Iterable[Mapping[str, torch.Tensor]], frame_ids: Sequence[int],
+                  offsets_deg: Sequence[float] = DEFAULT_YAW_OFFSETS_DEG) -> dict:
+    """Where the photometric loss E_p wants the ego-motion's yaw, against where the Pose-CNN puts it.
+
+    For each group of pairs by true yaw (straight, right turn, left turn: STRAIGHT_YAW_DEG, TURN_YAW_DEG, on
+    every source's motion), E_p (`model.photometric_loss`, the training loss) over yaw offsets a frame added
+    to every source's ego-motion (yawed_pose), under three conditions: the Pose-CNN's pose and depth
+    ("predicted"), the true pose with the Depth-CNN's depth ("true pose"), and the true pose and depth
+    ("true pose and depth"; sky at SKY_DEPTH_M; left out unless every sample has GT depth, which the training
+    split does not load). A loss that is right is lowest at offset 0 under the third;
+    under the first, the lowest point is where training pulls the Pose-CNN from where it stands.
+
+    model: a RoadSfMModule (or anything with its `__call__` outputs "depth" and "s_T_t" and its
+    `photometric_loss`); batches: sample dicts (docs/DESIGN.md) with pose_gt (and depth_gt).
+    Returns {"samples", "offsets_deg", "groups": {group: {"pairs", "true_yaw_deg", "pose_cnn_yaw_error_deg"
+    (mean over sources of predicted minus true motion yaw), "landscape": {condition: {"loss",
+    "best_offset_deg" (grid), "min_offset_deg" (parabola through the lowest three)}}}}}.
+    """
+    fids = [int(f) for f in frame_ids[1:]]
+    groups = ("straight", "right turn", "left turn")
+    acc = {g: {"n": 0, "true": 0.0, "error": 0.0, "loss": {c: np.zeros(len(offsets_deg)) for c in YAW_CONDITIONS}}
+           for g in groups}
+    samples, with_depth = 0, True
+    with torch.no_grad():
+        for batch in batches:
+            with_depth = with_depth and bool(batch["has_depth_gt"].all())
+            if not bool(batch["has_pose_gt"].all()):
+                raise ValueError("yaw diagnosis needs GT poses for every sample (the synthetic world has them)")
+            out = model(batch["image"])
+            images, K, inv_K = batch["image"].float(), batch["K"].float(), batch["inv_K"].float()
+            gt_T, pred_T = batch["pose_gt"][:, 1:].float(), out["s_T_t"].float()
+            true_yaw = torch.stack([motion_yaw_deg(gt_T[:, j], f) for j, f in enumerate(fids)], dim=1)
+            pred_yaw = torch.stack([motion_yaw_deg(pred_T[:, j], f) for j, f in enumerate(fids)], dim=1)
+            conditions = {"predicted": (out["depth"], pred_T), "true pose": (out["depth"], gt_T)}
+            if with_depth:
+                gt_depth = batch["depth_gt"].float()
+                conditions["true pose and depth"] = ([torch.where(gt_depth > 0, gt_depth, torch.full_like(gt_depth, SKY_DEPTH_M))], gt_T)
+            members = {"straight": true_yaw.abs().amax(1) < STRAIGHT_YAW_DEG,
+                       "right turn": true_yaw.amin(1) > TURN_YAW_DEG, "left turn": true_yaw.amax(1) < -TURN_YAW_DEG}
+            for group, member in members.items():
+                n = int(member.sum())
+                if n == 0:
+                    continue
+                a = acc[group]
+                a["n"] += n
+                a["true"] += float(true_yaw[member].mean(1).sum())
+                a["error"] += float((pred_yaw - true_yaw)[member].mean(1).sum())
+                target, sources = images[member, 0], images[member, 1:]
+                for condition, (depths, T) in conditions.items():
+                    depths = [d[member].float() for d in depths]
+                    for k, offset in enumerate(offsets_deg):
+                        shifted = torch.stack([yawed_pose(T[member, j], f, offset) for j, f in enumerate(fids)], dim=1)
+                        loss = model.photometric_loss(target, sources, K[member], inv_K[member],
+                                                      {"depth": depths, "s_T_t": shifted})
+                        a["loss"][condition][k] += float(loss) * n
+            samples += images.shape[0]
+    if samples == 0:
+        raise ValueError("yaw diagnosis got no batch")
+    result = {"samples": samples, "offsets_deg": list(offsets_deg), "groups": {}}
+    for group, a in acc.items():
+        if a["n"] == 0:
+            result["groups"][group] = {"pairs": 0}
+            continue
+        landscape = {}
+        for condition, total in a["loss"].items():
+            if condition == "true pose and depth" and not with_depth:
+                continue
+            loss = total / a["n"]
+            landscape[condition] = {"loss": loss.round(6).tolist(), "best_offset_deg": float(offsets_deg[int(loss.argmin())]),
+                                    "min_offset_deg": round(_parabola_min(offsets_deg, loss), 4)}
+        result["groups"][group] = {"pairs": a["n"], "true_yaw_deg": round(a["true"] / a["n"], 4),
+                                   "pose_cnn_yaw_error_deg": round(a["error"] / a["n"], 4), "landscape": landscape}
+    return result
+
+
 def _pose_array(world_T_cam: np.ndarray) -> np.ndarray:
     """world_T_cam as float64 (N, 4, 4) or (N, 3, 4) camera-to-world poses; ValueError for any other shape."""
     T = np.asarray(world_T_cam, dtype=np.float64)
@@ -460,6 +589,21 @@ def _format_plane(result: dict) -> str:
     return "\n".join(lines)
 
 
+def _format_yaw(result: dict) -> str:
+    lines = [f"{result['samples']} samples; E_p over a yaw offset of every source's ego-motion (deg a frame, "
+             "positive: more to the right): " + " ".join(f"{o:+g}" for o in result["offsets_deg"])]
+    for group, r in result["groups"].items():
+        if not r["pairs"]:
+            lines.append(f"{group}: no pairs")
+            continue
+        lines.append(f"{group}: {r['pairs']} pairs, true yaw {r['true_yaw_deg']:+.3f} deg a frame, "
+                     f"Pose-CNN's yaw error {r['pose_cnn_yaw_error_deg']:+.4f}")
+        for condition, s in r["landscape"].items():
+            lines.append(f"  {condition:<19} lowest at {s['min_offset_deg']:+.3f} (grid {s['best_offset_deg']:+.2f})  "
+                         + " ".join(f"{x:.5f}" for x in s["loss"]))
+    return "\n".join(lines)
+
+
 def _format_valley(result: dict) -> str:
     lines = [f"{result['samples']} samples; for each scale k of depth and translation: min over the plane's pitch "
              "offset of E_h + w E_r, where it lies, and its rise over k = 1"]
@@ -474,6 +618,7 @@ def _format_valley(result: dict) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """`python -m roadsfm.evaluation.diagnose plane CKPT [--batches N] [overrides]`,
+    `python -m roadsfm.evaluation.diagnose yaw CKPT [--batches N] [overrides]`,
     `python -m roadsfm.evaluation.diagnose trajectory POSES.txt [...]` or
     `python -m roadsfm.evaluation.diagnose world [WORLD_DIR | --preset P --seed S]` or
     `python -m roadsfm.evaluation.diagnose homography CKPT [evaluate.py overrides]` or
@@ -521,6 +666,14 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--max-frames", type=int, default=None, help="cap on the frames of each sequence")
     r.add_argument("--batch-size", type=int, default=8)
     r.add_argument("--out", type=Path, help="also write the result as JSON here")
+    y = sub.add_parser("yaw", help="where the photometric loss wants the ego-motion's yaw, against the Pose-CNN's")
+    y.add_argument("ckpt", help="a checkpoint written by train.py")
+    y.add_argument("overrides", nargs="*", help="train-config overrides for the data, e.g. data.root=data/heldout/seed3917")
+    y.add_argument("--batches", type=int, default=4, help="batches to use (default 4)")
+    y.add_argument("--batch-size", type=int, default=16)
+    y.add_argument("--split", choices=["val", "train"], default="val", help="which split's batches (default val)")
+    y.add_argument("--offsets", type=float, nargs="+", default=list(DEFAULT_YAW_OFFSETS_DEG), help="yaw offsets, degrees a frame")
+    y.add_argument("--out", type=Path, help="also write the result as JSON here")
     w = sub.add_parser("world", help="the GT road planes of a synthetic world against the calibrated prior")
     w.add_argument("world_dir", nargs="?", type=Path, help="a written world (reads its planes_2.txt files)")
     w.add_argument("--preset", default=None, help="instead: a preset's trajectories, not rendered (default: default)")
@@ -550,11 +703,16 @@ def main(argv: list[str] | None = None) -> int:
     elif args.command == "readout":
         result = _run_readout(args, parser)
         print(readout.format_readout(result))
-    elif args.command == "plane":
+    elif args.command in ("plane", "yaw"):
         if args.batches < 1:
             parser.error(f"--batches must be at least 1, got {args.batches}")
-        result = _run_plane(args, parser)
-        print(_format_plane(result))
+        model, batches = _checkpoint_batches(args, parser)
+        if args.command == "plane":
+            result = plane_diagnosis(model, batches, model.frame_ids, args.offsets, args.sources, args.tilt)
+            print(_format_plane(result))
+        else:
+            result = yaw_diagnosis(model, batches, model.frame_ids, args.offsets)
+            print(_format_yaw(result))
     else:
         result, yaws = {}, []
         for path in args.poses:
@@ -599,7 +757,9 @@ def _datamodule(overrides: Sequence[str], batch_size: int, stage: str):
     return datamodule
 
 
-def _run_plane(args, parser) -> dict:
+def _checkpoint_batches(args, parser):
+    """(model, batches): a checkpoint's model and args.batches batches of args.split from the training config's
+    data at the checkpoint's resolution and frames (`plane` and `yaw`)."""
     import itertools
 
     from ..inference import load_model, log_contradictions
@@ -617,8 +777,7 @@ def _run_plane(args, parser) -> dict:
     if list(datamodule.frame_ids) != list(model.frame_ids):
         parser.error(f"data frame_ids {list(datamodule.frame_ids)} differ from the checkpoint's {list(model.frame_ids)}")
     loader = datamodule.val_dataloader() if args.split == "val" else datamodule.train_dataloader()
-    batches = itertools.islice(iter(loader), args.batches)
-    return plane_diagnosis(model, batches, model.frame_ids, args.offsets, args.sources, args.tilt)
+    return model, itertools.islice(iter(loader), args.batches)
 
 
 def _run_homography(args, parser) -> dict:
