@@ -233,9 +233,9 @@ def test_long_experiment_is_the_quickstart_for_longer_with_step_checkpoints(tmp_
     long = compose_config("train", ["experiment=long"], tmp_path / "l")
     for group in ("model", "loss", "optim"):
         assert long[group] == quick[group], group
-    # the same kind of world (another seed) with four times the training drives (the Pose-CNN's step length needs the
-    # speeds' variety)
-    assert list(long.data.world.train_frames) == [120] * 40 and not quick.data.world
+    # the same kind of world (another seed) with eight times the training drives (the Pose-CNN's step length and yaw
+    # need the roads' variety)
+    assert list(long.data.world.train_frames) == [60] * 80 and not quick.data.world
     long_data = OmegaConf.to_container(long.data)
     long_data["world"] = {}
     assert long_data == OmegaConf.to_container(quick.data)
@@ -249,15 +249,15 @@ def test_long_experiment_is_the_quickstart_for_longer_with_step_checkpoints(tmp_
 
 
 def test_long_experiments_training_drives_turn_right_as_often_as_left(tmp_path):
-    """experiment=long's world is chosen for its turns: its forty drives turn right on as many frame pairs as left
-    (within 5 %), where the quickstart's seed with forty drives turned left on 43 % more (BENCHMARKS.md, issue 9 D)."""
+    """experiment=long's world is chosen for its turns: its eighty drives turn right on about as many frame pairs as
+    left (within 6 %), where the quickstart's seed with forty drives turned left on 43 % more (BENCHMARKS.md, issue 9 D)."""
     world = hydra.utils.instantiate(compose_config("train", ["experiment=long"], tmp_path).data).world_config()
     right = left = 0
     for index in world.split_sequences()["train"]:
         poses = SequenceWorld(world, index, world.all_frames[index]).trajectory.world_T_cam
         yaw = relative_yaw_deg(relative_transform(poses[1:], poses[:-1])[:, :3, :3])  # camera i + 1 in camera i
         right, left = right + int((yaw > 0.3).sum()), left + int((yaw < -0.3).sum())
-    assert right > 900 and left > 900 and abs(right - left) <= 0.05 * max(right, left), (right, left)
+    assert right > 750 and left > 750 and abs(right - left) <= 0.06 * max(right, left), (right, left)
 
 
 def test_slurm_launcher_config_composes(tmp_path):

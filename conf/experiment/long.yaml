@@ -8,20 +8,20 @@ defaults:
   - quickstart
   - _self_
 
-# Forty training drives of 120 frames instead of the quickstart's ten (4,950 frames to render, 5.4 min here): with
-# ten, the Pose-CNN's step length regressed to the drives' mean speed (1.5-1.6x too long on slow held-out drives);
-# twenty brought metric VO from 52.5 / 49.2 % to 23.7 / 16.6 % on them, and forty, at the same budget, the best
-# normal and depth of the three on the held-out worlds (at equal steps forty and twenty were mixed: BENCHMARKS.md,
-# issue 9 D, "Twenty training drives" and "Forty training drives"). The quickstart keeps ten: its 20 minutes
-# include the world's rendering.
+# Eighty training drives of 60 frames instead of the quickstart's ten (4,950 frames to render with the validation
+# and test drives, about 6.5 min here): with ten, the Pose-CNN's step length regressed to the drives' mean speed
+# (1.5-1.6x too long on slow held-out drives); twenty brought metric VO from 52.5 / 49.2 % to 23.7 / 16.6 % on
+# them, forty the best normal and depth of the three, and eighty of half the length, the same frames, the Pose-CNN's
+# yaw on new roads (BENCHMARKS.md, issue 9 D, "Twenty training drives", "Forty training drives", "Eighty drives").
+# The quickstart keeps ten: its 20 minutes include the world's rendering.
 data:
   world:
-    # The world's seed (the quickstart's is 2024): 2041's forty drives turn right on 1,030 pairs and left on 1,001
-    # (|yaw| > 0.3 deg), with the same speeds (0.87 +- 0.34 m a frame); 2024's forty turned right on 668 and left on
-    # 957, and long33 trained on them under-turned right turns (yaw gain 0.66 against 1.01 for left turns;
-    # BENCHMARKS.md, issue 9 D, "A turn-balanced training world").
-    seed: 2041
-    train_frames: [120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120, 120]
+    # The world's seed (the quickstart's is 2024): 2052's eighty drives turn right on 823 frame pairs and left on 779
+    # (|yaw| > 0.3 deg), with the quickstart's speeds (0.87 +- 0.34 m a frame); most seeds' eighty turn left more
+    # (left / right 0.59-1.82 over 2041-2054), and long33, trained on a world that turned left on 43 % more pairs,
+    # under-turned right turns (BENCHMARKS.md, issue 9 D, "A turn-balanced training world", "Eighty drives").
+    seed: 2052
+    train_frames: [60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60]
 trainer:
   max_epochs: 1000
 callbacks:
