@@ -18,7 +18,7 @@ data:
   world:
     # The world's seed (the quickstart's is 2024): 2052's eighty drives turn right on 823 frame pairs and left on 779
     # (|yaw| > 0.3 deg), with the quickstart's speeds (0.87 +- 0.34 m a frame); most seeds' eighty turn left more
-    # (left / right 0.59-1.82 over 2041-2054), and long33, trained on a world that turned left on 43 % more pairs,
+    # (ten of the fourteen seeds 2041-2054; left / right 0.44-1.82), and long33, trained on a world that turned left on 43 % more pairs,
     # under-turned right turns (BENCHMARKS.md, issue 9 D, "A turn-balanced training world", "Eighty drives").
     seed: 2052
     train_frames: [60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60]
