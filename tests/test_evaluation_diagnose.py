@@ -24,6 +24,7 @@ from roadsfm.evaluation.diagnose import (
     road_ahead_pitch_deg,
     motion_yaw_deg,
     rotation_errors_deg,
+    SKY_DEPTH_M,
     yaw_diagnosis,
     yaw_statistics,
     yawed_pose,
@@ -377,7 +378,7 @@ class TrueMotionModel:
         self.photometric_loss = module.photometric_loss
         self.answers = iter([
             (torch.stack([yawed_pose(b["pose_gt"][:, j], f, bias_deg) for j, f in ((1, -1), (2, 1))], dim=1),
-             torch.where(b["depth_gt"] > 0, b["depth_gt"], torch.full_like(b["depth_gt"], 1000.0)))
+             torch.where(b["depth_gt"] > 0, b["depth_gt"], torch.full_like(b["depth_gt"], SKY_DEPTH_M)))
             for b in batches])
 
     def __call__(self, images):

@@ -320,32 +320,25 @@ SKY_DEPTH_M = 1000.0
 YAW_CONDITIONS = ("predicted", "true pose", "true pose and depth")
 
 
-def _yaw_rotation(angle_rad: torch.Tensor) -> torch.Tensor:
-    """(B, 4, 4) rotations about the camera's y axis by angle_rad (B,): yaw angle_rad in the sense of
-    odometry.relative_yaw_deg."""
-    c, s = torch.cos(angle_rad), torch.sin(angle_rad)
-    R = torch.eye(4, dtype=angle_rad.dtype, device=angle_rad.device).repeat(len(angle_rad), 1, 1)
-    R[:, 0, 0], R[:, 0, 2], R[:, 2, 0], R[:, 2, 2] = c, s, -s, c
-    return R
-
-
 def motion_yaw_deg(s_T_t: torch.Tensor, frame_id: int) -> torch.Tensor:
     """The ego-motion's yaw (B,) in degrees a frame, positive turning right (odometry.relative_yaw_deg), from
     T_{t->s} (B, 4, 4) of the source at frame_id (frame s = t + frame_id, frame_id != 0)."""
     _check_T(s_T_t, "s_T_t")
     if frame_id == 0:
         raise ValueError("frame_id 0 is the target itself: no motion")
-    R = s_T_t[:, :3, :3].double()
-    yaw = torch.rad2deg(torch.atan2(R[:, 0, 2], R[:, 2, 2]))  # R = R_s^T R_t: the turn from s to t
-    return (-yaw / frame_id).to(s_T_t.dtype)
+    yaw = relative_yaw_deg(s_T_t[:, :3, :3].detach().double().cpu().numpy())  # R = R_s^T R_t: the turn from s to t
+    return torch.from_numpy(-yaw / frame_id).to(s_T_t.dtype)
 
 
 def yawed_pose(s_T_t: torch.Tensor, frame_id: int, offset_deg: float) -> torch.Tensor:
     """T_{t->s} (B, 4, 4) with camera s turned about its own y axis, where it stands, so that the ego-motion's
     yaw (motion_yaw_deg) grows by offset_deg a frame."""
     _check_T(s_T_t, "s_T_t")
-    angle = torch.full((s_T_t.shape[0],), -frame_id * math.radians(offset_deg), dtype=s_T_t.dtype, device=s_T_t.device)
-    return _yaw_rotation(angle) @ s_T_t
+    turn = torch.zeros(s_T_t.shape[0], 3, dtype=s_T_t.dtype, device=s_T_t.device)
+    turn[:, 1] = -frame_id * math.radians(offset_deg)  # about y: yaw in the sense of odometry.relative_yaw_deg
+    T = torch.eye(4, dtype=s_T_t.dtype, device=s_T_t.device).repeat(s_T_t.shape[0], 1, 1)
+    T[:, :3, :3] = axis_angle_to_rotation_matrix(turn)
+    return T @ s_T_t
 
 
 def _parabola_min(offsets: Sequence[float], loss: np.ndarray) -> float:
