@@ -375,7 +375,7 @@ class TrueMotionModel:
     def __init__(self, batches, bias_deg: float = 0.0):
         module = RoadSfMModule(DepthNet(num_layers=18), PoseNet(num_layers=18), None,
                                loss={"xi": 0, "road_depth": 0, "scale_mode": "none"})
-        self.photometric_loss = module.photometric_loss
+        self.photometric_loss, self.photometric_identity = module.photometric_loss, module.photometric_identity
         self.answers = iter([
             (torch.stack([yawed_pose(b["pose_gt"][:, j], f, bias_deg) for j, f in ((1, -1), (2, 1))], dim=1),
              torch.where(b["depth_gt"] > 0, b["depth_gt"], torch.full_like(b["depth_gt"], SKY_DEPTH_M)))

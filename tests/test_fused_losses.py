@@ -132,3 +132,23 @@ def test_fused_and_plain_paths_give_the_same_losses_and_gradients_in_float32():
         plain = torch.cat([plain_grads[name].flatten() for name in names])
         fused = torch.cat([fused_grads[name].flatten() for name in names])
         assert _norm_relative(fused, plain) < GRADIENT_TOLERANCE, net
+
+
+@pytest.mark.parametrize("fused", [True, False])
+def test_a_precomputed_identity_error_gives_the_photometric_loss_it_would_compute(fused):
+    # diagnose yaw scores many poses of one batch with one photometric_identity
+    torch.manual_seed(0)
+    model, _ = build_module(["model.compile_photometric=false"])
+    model.fused_photometric = fused
+    target, sources, depths, K, inv_K, s_T_t = _scene()
+    out = {"depth": list(depths.unbind(1)), "s_T_t": s_T_t}
+    with torch.no_grad():
+        torch.manual_seed(7)  # the auto-mask's tie-breaker noise on the identity error draws from torch's generator
+        computed = model.photometric_loss(target, sources, K, inv_K, out)
+        torch.manual_seed(7)
+        identity = model.photometric_identity(target, sources)
+        assert identity.shape == (B, S, H, W)
+        given = model.photometric_loss(target, sources, K, inv_K, out, identity=identity)
+        masked_out = model.photometric_loss(target, sources, K, inv_K, out, identity=torch.zeros_like(identity))
+    assert float(given) == float(computed)
+    assert float(masked_out) < float(computed)  # a zero identity error masks every pixel: the identity is used

@@ -12,7 +12,7 @@ from train_helpers import compose_config, tiny_overrides
 from roadsfm.bench import make_batch
 from roadsfm.geometry import invert_intrinsics, plane_depth, pose_vec_to_transform
 from roadsfm.losses import road_forward, step_sweep_loss, sweep_grids, sweep_step_length
-from roadsfm.losses.step_sweep import StepSweep, _refined_minimum
+from roadsfm.losses.step_sweep import StepSweep
 from roadsfm.module import LossSettings
 from roadsfm.training import build_model
 
@@ -105,17 +105,6 @@ def test_road_forward_is_the_optical_axis_on_a_level_road_and_lies_in_a_tilted_o
     forward = road_forward(tilted, before=True)
     assert abs(float((forward * tilted).sum())) < 1e-6 and torch.isclose(forward.norm(), torch.tensor(1.0))
     assert float(forward[0, 2]) > 0.99
-
-
-def test_refined_minimum_is_the_vertex_of_a_sampled_parabola():
-    grid = torch.arange(0, 2.01, 0.1, dtype=torch.float64)
-    cost = (grid - 0.73) ** 2 + 0.2
-    assert torch.isclose(_refined_minimum(cost[None], grid), torch.tensor([0.73], dtype=torch.float64))
-
-
-def test_refined_minimum_at_an_end_of_the_grid_is_that_grid_point():
-    grid = torch.arange(0, 1.01, 0.1, dtype=torch.float64)
-    assert float(_refined_minimum(grid[None], grid)) == 0.0
 
 
 def _transforms(translations) -> torch.Tensor:

@@ -406,15 +406,22 @@ class RoadSfMModule(L.LightningModule):
             trusted.append(sweep.trusted.float().mean())
         return torch.stack(losses).mean(), torch.stack(trusted).mean()
 
-    def photometric_loss(self, target, sources, K, inv_K, out) -> torch.Tensor:
+    def photometric_identity(self, target, sources) -> torch.Tensor | None:
+        """The auto-mask's error of the unwarped sources (B, S, H, W), None where the auto-mask is off. It does
+        not depend on the depth or the pose."""
+        return identity_error(target, sources, self.loss_settings.alpha) if self.loss_settings.automask else None
+
+    def photometric_loss(self, target, sources, K, inv_K, out, identity=None) -> torch.Tensor:
         """E_p: the auto-masked minimum reprojection loss of each scale's full-resolution depth, averaged over scales.
 
         target (B, 3, H, W), sources (B, S, 3, H, W), K / inv_K (B, 3, 3); out holds "depth" (a list of
-        (B, 1, H, W) full-resolution depths, `forward`'s) and "s_T_t" (B, S, 4, 4). `diagnose yaw` calls it
-        with poses and depths of its own."""
+        (B, 1, H, W) full-resolution depths, `forward`'s) and "s_T_t" (B, S, 4, 4). identity: the batch's
+        `photometric_identity`, for a caller that scores several poses or depths of one batch (`diagnose yaw`);
+        None computes it."""
         s = self.loss_settings
         # the unwarped sources' error does not depend on the scale: computed once, not once per scale
-        identity = identity_error(target, sources, s.alpha) if s.automask else None
+        if identity is None:
+            identity = self.photometric_identity(target, sources)
         if self.fused_photometric:
             warped = warp_by_depths(sources, torch.stack(out["depth"], dim=1), K, inv_K, out["s_T_t"])
             return self.reprojection_fn(target, warped, identity, s.alpha).mean()

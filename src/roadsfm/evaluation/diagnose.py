@@ -29,6 +29,7 @@ from kornia.geometry.conversions import axis_angle_to_rotation_matrix, rotation_
 from ..atomic import atomic_write_text
 from ..geometry import TILTS, plane_homography, tilt_normals
 from ..geometry.pose import relative_transform
+from ..gridmin import parabola_minimum
 from ..losses import homography_loss, road_depth_loss
 from . import readout
 from .ground import ground_normal_errors, normal_angle_deg, normal_tilts_deg
@@ -341,19 +342,6 @@ def yawed_pose(s_T_t: torch.Tensor, frame_id: int, offset_deg: float) -> torch.T
     return T @ s_T_t
 
 
-def _parabola_min(offsets: Sequence[float], loss: np.ndarray) -> float:
-    """Where a parabola through the lowest grid point and its two neighbours is lowest (the grid point at an
-    end of the grid, or where the three do not bend upwards)."""
-    i = int(np.argmin(loss))
-    if i == 0 or i == len(loss) - 1:
-        return float(offsets[i])
-    (x0, x1, x2), (y0, y1, y2) = offsets[i - 1:i + 2], loss[i - 1:i + 2]
-    denom = (x0 - x1) * (x0 - x2) * (x1 - x2)
-    a = (x2 * (y1 - y0) + x1 * (y0 - y2) + x0 * (y2 - y1)) / denom
-    b = (x2**2 * (y0 - y1) + x1**2 * (y2 - y0) + x0**2 * (y1 - y2)) / denom
-    return float(offsets[i]) if a <= 0 else float(np.clip(-b / (2 * a), x0, x2))
-
-
 def yaw_diagnosis(model, batches: Iterable[Mapping[str, torch.Tensor]], frame_ids: Sequence[int],
                   offsets_deg: Sequence[float] = DEFAULT_YAW_OFFSETS_DEG) -> dict:
     """Where the photometric loss E_p wants the ego-motion's yaw, against where the Pose-CNN puts it.
@@ -367,11 +355,12 @@ def yaw_diagnosis(model, batches: Iterable[Mapping[str, torch.Tensor]], frame_id
     under the first, the lowest point is where training pulls the Pose-CNN from where it stands.
 
     model: a RoadSfMModule (or anything with its `__call__` outputs "depth" and "s_T_t" and its
-    `photometric_loss`); batches: sample dicts (docs/DESIGN.md) with pose_gt (and depth_gt).
+    `photometric_loss` and `photometric_identity`); batches: sample dicts (docs/DESIGN.md) with pose_gt (and depth_gt).
     Returns {"samples", "offsets_deg", "groups": {group: {"pairs", "true_yaw_deg", "pose_cnn_yaw_error_deg"
     (mean over sources of predicted minus true motion yaw), "landscape": {condition: {"loss",
-    "best_offset_deg" (grid), "min_offset_deg" (parabola through the lowest three)}}}}}.
+    "best_offset_deg" (grid), "min_offset_deg" (parabola through the lowest three)}}}}}, the offsets sorted.
     """
+    offsets_deg = sorted(float(o) for o in offsets_deg)
     fids = [int(f) for f in frame_ids[1:]]
     groups = ("straight", "right turn", "left turn")
     acc = {g: {"n": 0, "true": 0.0, "error": 0.0, "loss": {c: np.zeros(len(offsets_deg)) for c in YAW_CONDITIONS}}
@@ -402,12 +391,13 @@ def yaw_diagnosis(model, batches: Iterable[Mapping[str, torch.Tensor]], frame_id
                 a["true"] += float(true_yaw[member].mean(1).sum())
                 a["error"] += float((pred_yaw - true_yaw)[member].mean(1).sum())
                 target, sources = images[member, 0], images[member, 1:]
+                identity = model.photometric_identity(target, sources)  # the same for every offset and condition
                 for condition, (depths, T) in conditions.items():
                     depths = [d[member].float() for d in depths]
                     for k, offset in enumerate(offsets_deg):
                         shifted = torch.stack([yawed_pose(T[member, j], f, offset) for j, f in enumerate(fids)], dim=1)
                         loss = model.photometric_loss(target, sources, K[member], inv_K[member],
-                                                      {"depth": depths, "s_T_t": shifted})
+                                                      {"depth": depths, "s_T_t": shifted}, identity=identity)
                         a["loss"][condition][k] += float(loss) * n
             samples += images.shape[0]
     if samples == 0:
@@ -422,8 +412,9 @@ def yaw_diagnosis(model, batches: Iterable[Mapping[str, torch.Tensor]], frame_id
             if condition == "true pose and depth" and not with_depth:
                 continue
             loss = total / a["n"]
+            lowest = parabola_minimum(torch.from_numpy(loss)[None], torch.tensor(offsets_deg, dtype=torch.float64))
             landscape[condition] = {"loss": loss.round(6).tolist(), "best_offset_deg": float(offsets_deg[int(loss.argmin())]),
-                                    "min_offset_deg": round(_parabola_min(offsets_deg, loss), 4)}
+                                    "min_offset_deg": round(float(lowest), 4)}
         result["groups"][group] = {"pairs": a["n"], "true_yaw_deg": round(a["true"] / a["n"], 4),
                                    "pose_cnn_yaw_error_deg": round(a["error"] / a["n"], 4), "landscape": landscape}
     return result

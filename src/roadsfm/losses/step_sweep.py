@@ -30,6 +30,7 @@ from kornia.geometry.conversions import axis_angle_to_rotation_matrix
 
 from ..geometry import invert_transform, plane_homography, resize_intrinsics, warp_by_homography
 from ..geometry.bev import road_frame
+from ..gridmin import parabola_minimum
 
 
 # Each candidate is one warp of the whole batch: a cap keeps a mistyped resolution from costing minutes a step.
@@ -160,7 +161,7 @@ def sweep_step_length(
             R = Ry[torch.arange(b, device=R.device), yaw_cost.argmin(dim=1)]
             cost, last_pixels = scorer(R.unsqueeze(1), lengths_t.view(1, -1).expand(b, -1))
             pixels = torch.minimum(torch.minimum(pixels, yaw_pixels), last_pixels)
-        best = _refined_minimum(cost, lengths_t)
+        best = parabola_minimum(cost, lengths_t)
         n = lengths_t.numel()
         k = cost.argmin(dim=1)
         top = cost.amax(dim=1)
@@ -214,21 +215,6 @@ class _RoadScorer:
         pixels = weight.sum(dim=(1, 2))
         cost = (l1 * weight.unsqueeze(1)).sum(dim=(2, 3)) / pixels.clamp(min=1.0).unsqueeze(1)
         return cost, pixels
-
-
-def _refined_minimum(cost: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
-    """The vertex of the parabola through each row's lowest cost and its two neighbours (the grid point
-    itself at an end of the grid), kept within half a grid step of it."""
-    n = grid.numel()
-    k = cost.argmin(dim=1)
-    inner = k.clamp(1, n - 2)
-    c0, c1, c2 = (cost.gather(1, (inner + d).unsqueeze(1)).squeeze(1) for d in (-1, 0, 1))
-    curvature = c0 - 2 * c1 + c2
-    shift = torch.where(curvature > 0, 0.5 * (c0 - c2) / curvature.clamp(min=1e-12), torch.zeros_like(c1))
-    shift = shift.clamp(-0.5, 0.5)
-    step = grid[1] - grid[0]
-    refined = grid[inner] + shift * step
-    return torch.where((k == inner), refined, grid[k])
 
 
 def step_sweep_loss(s_T_t: torch.Tensor, sweep: StepSweep, direction: torch.Tensor, source_before_target: bool) -> torch.Tensor:
