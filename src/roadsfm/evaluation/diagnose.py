@@ -27,7 +27,7 @@ import torch
 from kornia.geometry.conversions import axis_angle_to_rotation_matrix, rotation_matrix_to_axis_angle
 
 from ..atomic import atomic_write_text
-from ..geometry import TILTS, plane_homography, tilt_normals
+from ..geometry import TILTS, plane_homography, pose_vec_to_transform, tilt_normals
 from ..geometry.pose import relative_transform
 from ..gridmin import parabola_minimum
 from ..losses import homography_loss, road_depth_loss
@@ -328,7 +328,7 @@ def motion_yaw_deg(s_T_t: torch.Tensor, frame_id: int) -> torch.Tensor:
     if frame_id == 0:
         raise ValueError("frame_id 0 is the target itself: no motion")
     yaw = relative_yaw_deg(s_T_t[:, :3, :3].detach().double().cpu().numpy())  # R = R_s^T R_t: the turn from s to t
-    return torch.from_numpy(-yaw / frame_id).to(s_T_t.dtype)
+    return torch.from_numpy(-yaw / frame_id).to(device=s_T_t.device, dtype=s_T_t.dtype)
 
 
 def yawed_pose(s_T_t: torch.Tensor, frame_id: int, offset_deg: float) -> torch.Tensor:
@@ -337,9 +337,7 @@ def yawed_pose(s_T_t: torch.Tensor, frame_id: int, offset_deg: float) -> torch.T
     _check_T(s_T_t, "s_T_t")
     turn = torch.zeros(s_T_t.shape[0], 3, dtype=s_T_t.dtype, device=s_T_t.device)
     turn[:, 1] = -frame_id * math.radians(offset_deg)  # about y: yaw in the sense of odometry.relative_yaw_deg
-    T = torch.eye(4, dtype=s_T_t.dtype, device=s_T_t.device).repeat(s_T_t.shape[0], 1, 1)
-    T[:, :3, :3] = axis_angle_to_rotation_matrix(turn)
-    return T @ s_T_t
+    return pose_vec_to_transform(turn, torch.zeros_like(turn)) @ s_T_t
 
 
 def yaw_diagnosis(model, batches: Iterable[Mapping[str, torch.Tensor]], frame_ids: Sequence[int],
