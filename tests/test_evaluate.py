@@ -39,6 +39,14 @@ def test_evaluate_writes_metrics_json_report_and_figures(tiny_world, trained_che
     assert "step scale" in (tmp_path / "report.md").read_text()
     ours, orb = (read_pose_file(tmp_path / f"poses_{seq}_{name}.txt")[0] for name in ("ours", "orb_vo"))
     assert len(ours) == len(orb) == saved["vo"][seq]["steps"]["pairs"] + 1  # the tiny drive moves every frame
+    # the road-step trajectory (roadsfm.road_step): metric, on the same frames, its rotations the Pose-CNN's
+    road = saved["vo"][seq]["road_step"]
+    assert set(road) == {"none", "scale", "7dof", "steps"} and road["none"]["ate"] > 0
+    assert 0 <= road["steps"]["road_pairs"] <= road["steps"]["pairs"]
+    road_poses = read_pose_file(tmp_path / f"poses_{seq}_road_step.txt")[0]
+    assert road_poses.shape == ours.shape
+    assert np.allclose(road_poses[:, :3, :3], ours[:, :3, :3], atol=1e-6)
+    assert "road_step" in (tmp_path / "report.md").read_text()
     assert np.allclose(ours[0], np.eye(4), atol=1e-9) and not np.allclose(ours[-1], np.eye(4), atol=1e-3)
     # an untrained Ground-CNN sits at the calibrated prior: its error is the suspension's tilt
     assert 0 < saved["ground"]["mean_deg"] < 5 and saved["ground"]["frames"] > 0
@@ -150,6 +158,9 @@ def test_evaluate_reports_the_xi0_ablation_beside_ours(tiny_world, trained_check
     seq = next(iter(metrics["vo"]))
     assert set(metrics["vo"][seq]) >= {"none", "scale", "7dof", "orb_vo", "monodepth2"}
     assert set(metrics["vo"][seq]["monodepth2"]) == {"scale", "7dof", "steps"}  # no metric scale without a Ground-CNN
+    assert "road_step" in metrics["vo"][seq]  # ours only: the ablation has no plane to read the road with
+    off = evaluate(compose_config("eval", overrides + ["road_step=false"], tmp_path / "off"))
+    assert "road_step" not in off["vo"][seq] and not (tmp_path / "off" / f"poses_{seq}_road_step.txt").exists()
 
 
 def test_evaluate_logs_tables_and_figures_to_wandb_offline(tiny_world, trained_checkpoint, tmp_path, monkeypatch):

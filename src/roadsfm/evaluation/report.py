@@ -28,7 +28,8 @@ SCALE_MODE_LABELS = {"median": "median scaling (GT)", "height": "predicted camer
 STEPS_KEY = "steps"  # vo.<seq>[.<method>].steps: odometry.frame_pair_errors, not an alignment
 ALIGN_LABELS = {"none": "metric (predicted height)", "scale": "scale-aligned", "7dof": "7-DoF aligned"}
 METHOD_LABELS = {"ours": "ours", "orb": "ORB + RANSAC", "sift": "SIFT + RANSAC (stands in for SURF)",
-                 "orb_vo": "ORB-VO", "xi0": "ours, xi = 0 (Monodepth2-equivalent)"}
+                 "orb_vo": "ORB-VO", "xi0": "ours, xi = 0 (Monodepth2-equivalent)",
+                 "road_step": "ours, road step lengths (road_step)"}
 FIGURE_DPI = 110
 
 
@@ -94,7 +95,7 @@ def _steps_table(vo: dict) -> list[str]:
 def _vo_table(vo: dict) -> list[str]:
     seqs, table = _vo_rows(vo)
     headers = ["method"] + [f"{s} {c}" for s in seqs for c in ("t_err %", "r_err °/100m", "ATE m")]
-    order = {m: i for i, m in enumerate(["ours", "xi0", "orb_vo"])}
+    order = {m: i for i, m in enumerate(["ours", "road_step", "xi0", "orb_vo"])}
     rows = []
     for (method, align) in sorted(table, key=lambda k: (order.get(k[0], 99), k[0], ALIGN_MODES.index(k[1]) if k[1] in ALIGN_MODES else 9)):
         label = f"{METHOD_LABELS.get(method, method)}, {ALIGN_LABELS.get(align, align)}"

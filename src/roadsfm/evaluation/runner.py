@@ -29,6 +29,7 @@ from roadsfm.geometry import plane_homography
 from roadsfm.geometry.verticals import vertical_normal
 from roadsfm.inference import Predictor, load_model, log_contradictions
 from roadsfm.progress import counter, track
+from roadsfm.road_step import road_steps
 
 from . import report
 from .baselines import OrbVisualOdometry, estimate_road_homography
@@ -109,6 +110,8 @@ class SequencePrediction:
     homographies: dict[int, np.ndarray] = field(default_factory=dict)  # frame t -> H_{t->t-1}, native pixels
     depth: dict[str, tuple[list, list]] = field(default_factory=_depth_store)  # mode -> (error rows, ratios)
     depth_examples: list = field(default_factory=list)
+    road_rel_poses: np.ndarray | None = None  # (N-1, 4, 4) rel_poses with each step's length from the road (road_step)
+    road_used: np.ndarray | None = None  # (N-1,) bool: the pairs whose length came from the road
 
 
 def sequence_dataset(layout, seq: str, frames: list[int], size) -> FrameTupleDataset:
@@ -120,21 +123,41 @@ def sequence_dataset(layout, seq: str, frames: list[int], size) -> FrameTupleDat
     )
 
 
+def _road_step_grids(predictor: Predictor) -> dict:
+    """road_step.road_steps' grids from the checkpoint's E_t settings (conf/loss step_sweep_*)."""
+    s = getattr(predictor.model, "loss_settings", None)
+    if s is None:
+        return {}
+    return dict(max_m=s.step_sweep_max_m, resolution_m=s.step_sweep_resolution_m, rotation_deg=s.step_sweep_rotation_deg,
+                rotation_resolution_deg=s.step_sweep_rotation_resolution_deg, downsample=s.step_sweep_downsample)
+
+
 def predict_sequence(predictor: Predictor, layout, seq: str, frames: list[int], batch_size: int,
-                     gt_depth_fn=None, keep_examples: int = 3, progress: bool = True) -> SequencePrediction:
-    """Run the predictor over consecutive pairs (t-1, t) of `frames` (t >= 1) and score depth on the fly."""
+                     gt_depth_fn=None, keep_examples: int = 3, progress: bool = True,
+                     road_step: bool = False) -> SequencePrediction:
+    """Run the predictor over consecutive pairs (t-1, t) of `frames` (t >= 1) and score depth on the fly.
+
+    road_step: also give each pair's transform with its step length from the road (roadsfm.road_step), where the
+    model has a Ground-CNN: `road_rel_poses` and `road_used` (a frame without a road mask keeps the Pose-CNN's)."""
     dataset = sequence_dataset(layout, seq, frames, predictor.size)
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=0)
     # H_{t->t-1} between native pixels straight from the native K (the working K is its resized copy)
     K_native = torch.as_tensor(layout.intrinsics(seq, "l"), dtype=torch.float64, device=predictor.device)
-    rel, normals, heights = [], [], []
+    rel, normals, heights, road_rel, road_used = [], [], [], [], []
+    grids = _road_step_grids(predictor) if road_step else {}
     pred = SequencePrediction(frames=list(frames), rel_poses=np.zeros((0, 4, 4)), normals=None, heights=None)
     bar = counter(len(dataset), f"sequence {seq}", enabled=progress)
     for batch in loader:
         images = batch["image"].to(predictor.device)
         b = images.shape[0]
-        out = {k: (v.cpu() if torch.is_tensor(v) else v)
-               for k, v in predictor.infer(images[:, 0], images[:, 1], K_native.expand(b, 3, 3)).items()}
+        out = predictor.infer(images[:, 0], images[:, 1], K_native.expand(b, 3, 3))
+        if road_step and out["normal"] is not None:
+            mask = batch["road_mask"].float() * batch["road_mask_valid"].float().view(-1, 1, 1, 1)
+            steps = road_steps(images[:, 0], images[:, 1], batch["K"].to(predictor.device), out["s_T_t"], out["normal"],
+                               out["height"], mask.to(predictor.device), source_before_target=True, **grids)
+            road_rel.append(steps.s_T_t.double().cpu().numpy())
+            road_used.append(steps.used.cpu().numpy())
+        out = {k: (v.cpu() if torch.is_tensor(v) else v) for k, v in out.items()}
         rel.append(out["s_T_t"].double().numpy())
         if out["normal"] is not None:
             normals.append(out["normal"].double().numpy())
@@ -154,6 +177,8 @@ def predict_sequence(predictor: Predictor, layout, seq: str, frames: list[int], 
         bar.update(b)
     bar.close()
     pred.rel_poses = np.concatenate(rel)
+    if road_rel:
+        pred.road_rel_poses, pred.road_used = np.concatenate(road_rel), np.concatenate(road_used)
     if normals:
         pred.normals, pred.heights = np.concatenate(normals), np.concatenate(heights)
     return pred
@@ -307,6 +332,7 @@ def _evaluate_sequence(seq, model, ablation, data, cfg, metrics, figures, out_di
             preds[name] = predict_sequence(
                 net, data.layout, seq, frames[1:], int(cfg.batch_size),
                 gt_depth_fn=data.gt_depth if (want_depth and name == "ours") else None, progress=progress,
+                road_step=name == "ours" and "vo" in wanted and bool(cfg.get("road_step", True)),
             )
     # depth: accumulated over all test sequences
     if want_depth and "ours" in preds:
@@ -333,6 +359,9 @@ def _merge_depth(metrics: dict, pred: SequencePrediction) -> None:
 
 def _evaluate_vo(seq, preds, data, frames, gt, K_native, metrics, figures, out_dir, progress):
     trajectories = {name: chain_relative_poses(pred.rel_poses, direction="prev_T_t") for name, pred in preds.items()}
+    ours = preds.get("ours")
+    if ours is not None and ours.road_rel_poses is not None:  # roadsfm.road_step: the road's step lengths
+        trajectories["road_step"] = chain_relative_poses(ours.road_rel_poses, direction="prev_T_t")
     bar = counter(len(frames), f"ORB-VO sequence {seq}", enabled=progress)
     orb = OrbVisualOdometry(K_native).run((data.image(seq, f) for f in frames), progress=lambda i: bar.update())
     bar.close()
@@ -340,12 +369,17 @@ def _evaluate_vo(seq, preds, data, frames, gt, K_native, metrics, figures, out_d
     aligned = {}
     for name, poses in trajectories.items():
         prefix = f"vo.{seq}" if name == "ours" else f"vo.{seq}.{name}"  # report.py reads ours at vo.<seq>.<align>
-        for align in ALIGN_MODES if name == "ours" else ("scale", "7dof"):  # metric scale needs our Ground-CNN
+        metric = name in ("ours", "road_step")  # metric scale needs our Ground-CNN
+        for align in ALIGN_MODES if metric else ("scale", "7dof"):
             set_metric(metrics, f"{prefix}.{align}", _vo_entry(kitti_odometry_errors(gt, poses, align=align)))
-        set_metric(metrics, f"{prefix}.steps", frame_pair_errors(gt, poses))
+        steps = frame_pair_errors(gt, poses)
+        if name == "road_step":
+            steps["road_pairs"] = int(ours.road_used.sum())  # pairs whose length came from the road
+        set_metric(metrics, f"{prefix}.steps", steps)
         # the predicted trajectory as a KITTI pose file (first frame at the origin), for kitti-odom-eval and plots
         write_pose_file(out_dir / f"poses_{seq}_{name}.txt", poses)
-        aligned[name if name != "ours" else "ours (metric)"] = poses if name == "ours" else align_trajectory(gt, poses, "scale")[0]
+        label = {"ours": "ours (metric)", "road_step": "ours, road steps (metric)"}.get(name, name)
+        aligned[label] = poses if metric else align_trajectory(gt, poses, "scale")[0]
     figures.append(report.plot_trajectories(gt, aligned, out_dir / f"trajectory_{seq}.png", title=f"sequence {seq}"))
 
 

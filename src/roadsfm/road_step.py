@@ -1,0 +1,77 @@
+"""Road-step odometry: each frame pair's step length read off the road by the homography layer.
+
+The Pose-CNN's step length regresses towards its training drives' mean speed: 1.3x too long on a slow
+held-out drive after 2,350 steps, where its rotation is already good (BENCHMARKS.md, issue 9 D). The
+homography layer has no parameters, so the road itself can say how far the car went: E_t's sweep
+(`losses.step_sweep.sweep_step_length`) scores the road's L1 under the plane homography for each length of a
+grid along the road's forward axis, with the Pose-CNN's rotation (its yaw searched at the best length) and the
+Ground-CNN's plane, and refines the lowest cost to L*. Here L* replaces the step at inference: the translation
+keeps its direction and is scaled so that its component along the road, t . R u, is L*. A pair whose sweep is
+not trusted (too few road pixels, a minimum at the grid's end, a flat cost), or whose step along the road is
+under MIN_ALONG_M, keeps the Pose-CNN's translation. The rotation is the Pose-CNN's.
+
+Nothing is trained and the networks' outputs are unchanged: this reads them, the two frames and the target's
+road mask. The metric scale is the Ground-CNN's camera height, as everywhere (h_t in the plane). It is not in
+the paper; evaluate.py reports its trajectory beside the Pose-CNN's (`road_step`).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+
+from .losses.step_sweep import road_forward, sweep_grids, sweep_step_length
+
+# A step along the road shorter than this (metres) keeps the Pose-CNN's translation: a car standing still has
+# no length to scale, and a ratio L* / (t . R u) of a near-zero step would blow up its noise.
+MIN_ALONG_M = 0.05
+
+
+class RoadSteps(NamedTuple):
+    """s_T_t (B, 4, 4) float32 with each used pair's translation scaled to the road's length; used (B,) bool:
+    the pairs whose step came from the road; length (B,) L* in metres; along (B,) the Pose-CNN's t . R u."""
+
+    s_T_t: torch.Tensor
+    used: torch.Tensor
+    length: torch.Tensor
+    along: torch.Tensor
+
+
+def road_steps(
+    target: torch.Tensor,
+    source: torch.Tensor,
+    K: torch.Tensor,
+    s_T_t: torch.Tensor,
+    normal: torch.Tensor,
+    height: torch.Tensor,
+    road_mask: torch.Tensor,
+    source_before_target: bool = True,
+    max_m: float = 3.0,
+    resolution_m: float = 0.1,
+    rotation_deg: float = 1.0,
+    rotation_resolution_deg: float = 0.25,
+    downsample: int = 2,
+) -> RoadSteps:
+    """The Pose-CNN's T_{t->s} with each pair's step length from the road (module docstring).
+
+    target, source: (B, 3, H, W) frames in [0, 1]; K: (B, 3, 3) their intrinsics; s_T_t: (B, 4, 4) the
+    Pose-CNN's T_{t->s}; normal (B, 3), height (B,): the Ground-CNN's plane N^T P + h = 0 in frame t;
+    road_mask: (B, 1, H, W) the target's road (zeros for a frame without a mask: its pair keeps its step).
+    The grids are E_t's (conf/loss: step_sweep_max_m, ..., step_sweep_downsample; the defaults are its defaults).
+    """
+    if s_T_t.dim() != 3 or tuple(s_T_t.shape[1:]) != (4, 4):
+        raise ValueError(f"s_T_t must have shape (B, 4, 4), got {tuple(s_T_t.shape)}")
+    lengths, offsets = sweep_grids(max_m, resolution_m, rotation_deg, rotation_resolution_deg)
+    with torch.no_grad():
+        T = s_T_t.detach().float()
+        R = T[:, :3, :3]
+        direction = road_forward(normal, source_before_target)
+        along = (T[:, :3, 3] * (R @ direction.unsqueeze(-1)).squeeze(-1)).sum(dim=1)
+        sweep = sweep_step_length(target, source, K, R, direction, normal, height, road_mask, lengths,
+                                  yaw_deg=offsets, downsample=downsample)
+        used = sweep.trusted & (along > MIN_ALONG_M)
+        scale = torch.where(used, sweep.best / along.clamp(min=MIN_ALONG_M), torch.ones_like(along))
+        out = T.clone()
+        out[:, :3, 3] = T[:, :3, 3] * scale.unsqueeze(-1)
+    return RoadSteps(out, used, sweep.best, along)

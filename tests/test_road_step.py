@@ -1,0 +1,89 @@
+"""roadsfm.road_step: each pair's step length read off the road, on rendered road pairs of known motion."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from test_losses import H, ROAD_AXES, ROAD_HEIGHT, ROAD_MASK_DEPTH, ROAD_NORMAL, W, _camera, _pose, render_plane
+
+from roadsfm.geometry import invert_intrinsics, plane_depth
+from roadsfm.road_step import MIN_ALONG_M, road_steps
+
+STEP_M = 1.3  # not on the 0.1 m grid, so the parabola's refinement is exercised
+YAW_DEG = 0.5  # the car turns a little between the frames
+
+
+def _drive(later: bool) -> dict:
+    """A textured road seen from frame t and from a source STEP_M behind (earlier) or ahead of it (later)."""
+    K = _camera()
+    sign = 1.0 if later else -1.0
+    world_T_s = _pose((math.radians(0.5), math.radians(YAW_DEG) * sign, 0.0), (0.0, 0.0, sign * STEP_M))
+    eye = torch.eye(4, dtype=torch.float64)[None]
+    target = render_plane(K, eye, ROAD_NORMAL, ROAD_HEIGHT, ROAD_AXES).float()
+    source = render_plane(K, world_T_s, ROAD_NORMAL, ROAD_HEIGHT, ROAD_AXES).float()
+    depth = plane_depth(invert_intrinsics(K), ROAD_NORMAL, ROAD_HEIGHT, (H, W))
+    return dict(K=K.float(), target=target, source=source, s_T_t=torch.linalg.inv(world_T_s).float(),
+                mask=(depth < ROAD_MASK_DEPTH).float(), normal=ROAD_NORMAL.float(), height=ROAD_HEIGHT.float(),
+                before=not later)
+
+
+def _steps(drive, s_T_t, mask=None):
+    return road_steps(drive["target"], drive["source"], drive["K"], s_T_t, drive["normal"], drive["height"],
+                      drive["mask"] if mask is None else mask, source_before_target=drive["before"], downsample=1)
+
+
+def _scaled(s_T_t: torch.Tensor, factor: float) -> torch.Tensor:
+    out = s_T_t.clone()
+    out[:, :3, 3] *= factor
+    return out
+
+
+@pytest.mark.parametrize("later", [False, True])
+@pytest.mark.parametrize("factor", [1.35, 0.7])
+def test_a_step_of_the_wrong_length_gets_the_driven_length_and_keeps_its_direction_and_rotation(later, factor):
+    drive = _drive(later)
+    wrong = _scaled(drive["s_T_t"], factor)
+    steps = _steps(drive, wrong)
+    assert bool(steps.used.all())
+    length = float(steps.s_T_t[0, :3, 3].norm())
+    assert abs(length - STEP_M) < 0.03  # from 0.91 or 1.76 m to within 3 cm of the drive
+    assert float(steps.along) == pytest.approx(factor * STEP_M, rel=1e-3)  # the Pose-CNN's step along the road
+    direction = steps.s_T_t[0, :3, 3] / length
+    assert torch.allclose(direction, wrong[0, :3, 3] / wrong[0, :3, 3].norm(), atol=1e-6)
+    assert torch.equal(steps.s_T_t[:, :3, :3], wrong[:, :3, :3])
+    assert torch.equal(steps.s_T_t[:, 3], wrong[:, 3])
+
+
+def test_a_frame_without_road_keeps_the_pose_cnns_step():
+    drive = _drive(later=False)
+    wrong = _scaled(drive["s_T_t"], 1.35)
+    steps = _steps(drive, wrong, mask=torch.zeros_like(drive["mask"]))
+    assert not bool(steps.used.any())
+    assert torch.equal(steps.s_T_t, wrong)
+
+
+def test_a_car_standing_still_keeps_its_step():
+    drive = _drive(later=False)
+    still = _scaled(drive["s_T_t"], 0.5 * MIN_ALONG_M / STEP_M)  # 2.5 cm along the road: no length to scale
+    steps = _steps(drive, still)
+    assert not bool(steps.used.any())
+    assert torch.equal(steps.s_T_t, still)
+
+
+def test_pairs_of_a_batch_are_read_apart():
+    drive = _drive(later=False)
+    batch = {k: (torch.cat([v, v]) if torch.is_tensor(v) else v) for k, v in drive.items()}
+    wrong = torch.cat([_scaled(drive["s_T_t"], 1.35), _scaled(drive["s_T_t"], 0.7)])
+    mask = torch.cat([drive["mask"], torch.zeros_like(drive["mask"])])
+    steps = _steps(batch, wrong, mask=mask)
+    assert steps.used.tolist() == [True, False]
+    assert abs(float(steps.s_T_t[0, :3, 3].norm()) - STEP_M) < 0.03
+    assert torch.equal(steps.s_T_t[1], wrong[1])
+
+
+def test_road_steps_refuse_a_transform_that_is_not_a_batch_of_4x4():
+    drive = _drive(later=False)
+    with pytest.raises(ValueError, match="s_T_t must have shape"):
+        _steps(drive, drive["s_T_t"][:, :3])
