@@ -47,6 +47,9 @@ def test_evaluate_writes_metrics_json_report_and_figures(tiny_world, trained_che
     assert road_poses.shape == ours.shape
     assert np.allclose(road_poses[:, :3, :3], ours[:, :3, :3], atol=1e-6)
     assert "road_step" in (tmp_path / "report.md").read_text()
+    # and its homography, H from the same transforms, scored beside ours on the same pairs
+    hom = saved["homography"]
+    assert hom["road_step"]["dense_pairs"] == hom["ours"]["dense_pairs"] > 0 and hom["road_step"]["dense_px"] >= 0
     assert np.allclose(ours[0], np.eye(4), atol=1e-9) and not np.allclose(ours[-1], np.eye(4), atol=1e-3)
     # an untrained Ground-CNN sits at the calibrated prior: its error is the suspension's tilt
     assert 0 < saved["ground"]["mean_deg"] < 5 and saved["ground"]["frames"] > 0

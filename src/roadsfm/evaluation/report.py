@@ -111,7 +111,7 @@ def _vo_table(vo: dict) -> list[str]:
 
 def _homography_table(hom: dict) -> list[str]:
     rows = []
-    for method in sorted(hom, key=lambda m: {"ours": 0, "orb": 1, "sift": 2}.get(m, 9)):
+    for method in sorted(hom, key=lambda m: {"ours": 0, "road_step": 1, "orb": 2, "sift": 3}.get(m, 9)):
         e = hom[method]
         rows.append([METHOD_LABELS.get(method, method), _fmt(e.get("mean_px")), _fmt(e.get("median_px")),
                      _fmt(e.get("pairs")), _fmt(e.get("failures")), _fmt(e.get("dense_px")),

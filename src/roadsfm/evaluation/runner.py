@@ -112,6 +112,7 @@ class SequencePrediction:
     depth_examples: list = field(default_factory=list)
     road_rel_poses: np.ndarray | None = None  # (N-1, 4, 4) rel_poses with each step's length from the road (road_step)
     road_used: np.ndarray | None = None  # (N-1,) bool: the pairs whose length came from the road
+    road_homographies: dict[int, np.ndarray] = field(default_factory=dict)  # frame t -> H_{t->t-1} of road_rel_poses
 
 
 def sequence_dataset(layout, seq: str, frames: list[int], size) -> FrameTupleDataset:
@@ -157,6 +158,10 @@ def predict_sequence(predictor: Predictor, layout, seq: str, frames: list[int], 
                                out["height"], mask.to(predictor.device), source_before_target=True, **grids)
             road_rel.append(steps.s_T_t.double().cpu().numpy())
             road_used.append(steps.used.cpu().numpy())
+            road_H = plane_homography(K_native.expand(b, 3, 3), steps.s_T_t.double(), out["normal"].double(),
+                                      out["height"].double()).cpu().numpy()
+            for k in range(b):
+                pred.road_homographies[frames[int(batch["index"][k])]] = road_H[k]
         out = {k: (v.cpu() if torch.is_tensor(v) else v) for k, v in out.items()}
         rel.append(out["s_T_t"].double().numpy())
         if out["normal"] is not None:
@@ -332,7 +337,7 @@ def _evaluate_sequence(seq, model, ablation, data, cfg, metrics, figures, out_di
             preds[name] = predict_sequence(
                 net, data.layout, seq, frames[1:], int(cfg.batch_size),
                 gt_depth_fn=data.gt_depth if (want_depth and name == "ours") else None, progress=progress,
-                road_step=name == "ours" and "vo" in wanted and bool(cfg.get("road_step", True)),
+                road_step=name == "ours" and bool({"vo", "homography"} & set(wanted)) and bool(cfg.get("road_step", True)),
             )
     # depth: accumulated over all test sequences
     if want_depth and "ours" in preds:
@@ -424,6 +429,8 @@ def _evaluate_homography(seq, pred, data, frames, gt_poses, gt_planes, K_native,
         methods: dict[str, list] = {"orb": [], "sift": []}
         if pred is not None:
             methods["ours"] = [pred.homographies.get(int(p.target)) for p in pairs]
+            if pred.road_homographies:
+                methods["road_step"] = [pred.road_homographies.get(int(p.target)) for p in pairs]
         for p in pairs:
             for method, H in _estimate_baselines(data, seq, int(p.target), int(p.source)).items():
                 methods[method].append(H)
@@ -464,6 +471,8 @@ def _dense_homography(seq, pred, data, frames, gt_poses, gt_planes, K_native, me
     errors: dict[str, list] = {"orb": [], "sift": []}
     if pred is not None:
         errors["ours"] = []
+        if pred.road_homographies:
+            errors["road_step"] = []
     failures = dict.fromkeys(errors, 0)
     example = None
     for t, mask in targets.items():
@@ -472,6 +481,8 @@ def _dense_homography(seq, pred, data, frames, gt_poses, gt_planes, K_native, me
         estimates = _estimate_baselines(data, seq, t, s)
         if pred is not None:
             estimates["ours"] = pred.homographies.get(t)
+            if pred.road_homographies:
+                estimates["road_step"] = pred.road_homographies.get(t)
         for method, H in estimates.items():
             if H is None:  # a RANSAC failure is scored as no motion, as on the validation pairs
                 failures[method] += 1
