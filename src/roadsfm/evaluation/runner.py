@@ -427,10 +427,8 @@ def _evaluate_homography(seq, pred, data, frames, gt_poses, gt_planes, K_native,
     examples: dict[str, np.ndarray] = {}
     if pairs:
         methods: dict[str, list] = {"orb": [], "sift": []}
-        if pred is not None:
-            methods["ours"] = [pred.homographies.get(int(p.target)) for p in pairs]
-            if pred.road_homographies:
-                methods["road_step"] = [pred.road_homographies.get(int(p.target)) for p in pairs]
+        for method, by_frame in _our_homographies(pred).items():
+            methods[method] = [by_frame.get(int(p.target)) for p in pairs]
         for p in pairs:
             for method, H in _estimate_baselines(data, seq, int(p.target), int(p.source)).items():
                 methods[method].append(H)
@@ -455,6 +453,13 @@ def _evaluate_homography(seq, pred, data, frames, gt_poses, gt_planes, K_native,
         figures.append(report.plot_reprojection_errors(per_pair, out_dir / f"homography_reprojection_{seq}.png", per_pair_title))
 
 
+def _our_homographies(pred: SequencePrediction | None) -> dict[str, dict[int, np.ndarray]]:
+    """Our methods' H_{t->t-1} by frame t: `ours`, and `road_step` where it was computed (none without a model)."""
+    if pred is None:
+        return {}
+    return {"ours": pred.homographies} | ({"road_step": pred.road_homographies} if pred.road_homographies else {})
+
+
 def dense_homography_targets(data, seq, frames) -> dict[int, np.ndarray]:
     """The frames t whose pair (t, t - 1) is scored against the exact H, with their road masks (H, W) bool:
     up to DENSE_HOMOGRAPHY_PAIRS of them, evenly spaced, each with a road mask, in frame order."""
@@ -468,21 +473,15 @@ def _dense_homography(seq, pred, data, frames, gt_poses, gt_planes, K_native, me
     targets = dense_homography_targets(data, seq, frames)
     if not targets:
         return None
-    errors: dict[str, list] = {"orb": [], "sift": []}
-    if pred is not None:
-        errors["ours"] = []
-        if pred.road_homographies:
-            errors["road_step"] = []
+    ours = _our_homographies(pred)
+    errors: dict[str, list] = {"orb": [], "sift": [], **{method: [] for method in ours}}
     failures = dict.fromkeys(errors, 0)
     example = None
     for t, mask in targets.items():
         s = t - 1
         H_gt = _gt_homography(gt_poses, gt_planes, t, s, K_native)
         estimates = _estimate_baselines(data, seq, t, s)
-        if pred is not None:
-            estimates["ours"] = pred.homographies.get(t)
-            if pred.road_homographies:
-                estimates["road_step"] = pred.road_homographies.get(t)
+        estimates.update({method: by_frame.get(t) for method, by_frame in ours.items()})
         for method, H in estimates.items():
             if H is None:  # a RANSAC failure is scored as no motion, as on the validation pairs
                 failures[method] += 1
