@@ -18,6 +18,7 @@ device: cpu         # cpu | cuda | cuda:N
 precision: 32       # 32 | bf16 (networks only; geometry stays float32)
 compile: false      # torch.compile the three networks, weights frozen: faster frames after a one-off compile (BENCHMARKS.md)
 camera_height: null # h_c in metres; null: the checkpoint's
+post_process: false # depth also from each mirrored frame, the two disparities blended (Monodepth2's --post_process; twice the depth cost)
 stride: 1           # every stride-th frame of the input
 max_frames: null
 video: null         # write video.mp4 (input | depth | BEV); null: when the input is a video

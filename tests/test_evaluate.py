@@ -195,3 +195,16 @@ def test_diagnose_command_writes_pose_errors_and_landscapes_of_a_checkpoint(tiny
     with pytest.raises(SystemExit):
         main(["plane", str(trained_checkpoint), *data, "data.frame_ids=[0,-1]", "--batches", "1"])
     assert "differ from the checkpoint's [0, -1, 1]" in capsys.readouterr().err
+
+
+def test_evaluate_post_process_scores_the_blended_depth_and_says_so(tiny_world, trained_checkpoint, tmp_path):
+    """post_process=true: Monodepth2's flip post-processing, recorded in metrics.json and the depth table's title."""
+    overrides = eval_overrides(tiny_world) + [f"ckpt_path={trained_checkpoint}", "evaluations=[depth]"]
+    plain = evaluate(compose_config("eval", overrides, tmp_path / "plain"))
+    processed = evaluate(compose_config("eval", overrides + ["post_process=true"], tmp_path / "pp"))
+    assert plain["depth"]["post_process"] is False and processed["depth"]["post_process"] is True
+    assert processed["depth"]["median"]["images"] == plain["depth"]["median"]["images"] > 0
+    assert processed["depth"]["median"]["abs_rel"] != plain["depth"]["median"]["abs_rel"]
+    assert json.loads((tmp_path / "pp" / "metrics.json").read_text())["depth"]["post_process"] is True
+    assert "flip post-processed" in (tmp_path / "pp" / "report.md").read_text()
+    assert "flip post-processed" not in (tmp_path / "plain" / "report.md").read_text()

@@ -287,3 +287,58 @@ def test_an_interrupted_run_leaves_only_whole_files(trained_checkpoint, tmp_path
     assert not (out / "video.mp4").exists() and not (out / "summary.json").exists()
     assert [p.name for p in (out / "depth").iterdir()] == ["000000.png"]
     assert read_depth_png(out / "depth" / "000000.png").shape == NATIVE
+
+
+def test_post_process_disparity_blends_the_mirrored_pass_by_columns():
+    """Godard et al.'s rule: the left border from the flipped-back pass alone, the right border from the
+    direct one alone, linear ramps, the mean in the middle; equal inputs come back unchanged."""
+    from roadsfm.inference import post_process_disparity
+
+    direct, flipped = torch.full((2, 1, 4, 100), 1.0), torch.full((2, 1, 4, 100), 3.0)
+    out = post_process_disparity(direct, flipped, edge=0.05)
+    assert torch.allclose(out[..., :5], flipped[..., :5]) and torch.allclose(out[..., -5:], direct[..., -5:])
+    assert torch.allclose(out[..., 11:89], torch.full_like(out[..., 11:89], 2.0))
+    left = out[0, 0, 0, 4:11]
+    assert bool((left[1:] <= left[:-1]).all()) and 2.0 < float(left[3]) < 3.0  # the ramp from 3 down to the mean
+    same = torch.rand(1, 1, 6, 40) + 0.1
+    assert torch.allclose(post_process_disparity(same, same.clone()), same)
+    with pytest.raises(ValueError, match="one shape"):
+        post_process_disparity(direct, flipped[..., :50])
+    with pytest.raises(ValueError, match="edge"):
+        post_process_disparity(direct, flipped, edge=0.3)
+
+
+def test_post_processed_predictor_blends_the_depth_of_the_mirrored_frame(trained_checkpoint):
+    """post_process=true (evaluate.py): the depth is the blend of the plain predictor's depth on the frame and
+    on its mirror image, flipped back; it is mirror-symmetric; the pose, plane and H are untouched."""
+    from roadsfm.inference import post_process_disparity
+
+    plain = Predictor.from_checkpoint(trained_checkpoint, device="cpu")
+    processed = Predictor(plain.model, plain.spec, device="cpu", post_process=True)
+    frames = np.stack([read_image(p) for p in RAW_FRAMES_20[:3]])
+    work = plain.to_working(torch.from_numpy(frames).permute(0, 3, 1, 2).float() / 255)
+    K = torch.as_tensor(raw_K(), dtype=torch.float64).expand(2, 3, 3)
+    a, b = plain.infer(work[1:], work[:-1], K), processed.infer(work[1:], work[:-1], K)
+    mirrored = plain.infer(work[1:].flip(-1))["raw_depth"].flip(-1)
+    expected = 1.0 / post_process_disparity(1.0 / a["raw_depth"], 1.0 / mirrored)
+    assert torch.allclose(b["raw_depth"], expected, rtol=1e-5)
+    assert float((b["raw_depth"] / a["raw_depth"] - 1).abs().max()) > 1e-4  # the mirrored pass changed it
+    assert torch.allclose(b["depth"], b["raw_depth"] * (processed.camera_height / b["height"]).view(-1, 1, 1, 1))
+    for key in ("normal", "height", "s_T_t", "H"):
+        assert torch.equal(a[key], b[key]), key
+    flipped = processed.infer(work[1:].flip(-1))["raw_depth"]
+    assert torch.allclose(flipped, b["raw_depth"].flip(-1), rtol=1e-4)
+
+
+def test_predict_post_process_writes_the_blended_depth_and_says_so(trained_checkpoint, tmp_path):
+    """predict.py post_process=true: the metric depth PNGs are the post-processed predictor's, and
+    summary.json records the setting."""
+    plain = run_predict(trained_checkpoint, RAW_DRIVE_20, tmp_path / "plain", "max_frames=2", "save_npy=true")
+    processed = run_predict(trained_checkpoint, RAW_DRIVE_20, tmp_path / "pp", "max_frames=2", "save_npy=true", "post_process=true")
+    assert plain["post_process"] is False and processed["post_process"] is True
+    assert json.loads((tmp_path / "pp" / "summary.json").read_text())["post_process"] is True
+    a, b = (np.load(tmp_path / name / "depth" / "000001.npy") for name in ("plain", "pp"))
+    assert a.shape == b.shape == NATIVE and not np.allclose(a, b, rtol=1e-4)
+    predictor = Predictor.from_checkpoint(trained_checkpoint, device="cpu", post_process=True)
+    work = predictor.to_working(torch.from_numpy(read_image(RAW_FRAMES_20[1])[None]).permute(0, 3, 1, 2).float() / 255)
+    assert predictor.post_process and predictor.infer(work)["depth"].shape[-2:] == predictor.size

@@ -140,6 +140,30 @@ def log_contradictions(spec: ModelSpec, given: Mapping[str, object], source: str
     return messages
 
 
+# ---------------------------------------------------------------------------- flip post-processing
+POST_PROCESS_EDGE = 0.05  # the fraction of the width at each side taken from one prediction alone
+
+
+def post_process_disparity(disp: torch.Tensor, flipped: torch.Tensor, edge: float = POST_PROCESS_EDGE) -> torch.Tensor:
+    """Blend a disparity map (B, 1, H, W) with the prediction for the mirrored image, flipped back (same shape):
+    the post-processing of Godard et al. (CVPR 2017, Sec. 4) that Monodepth2's `--post_process` evaluates.
+
+    The middle of the image is the mean of the two; the leftmost `edge` of the width is the flipped-back map
+    alone and the rightmost `edge` the direct one alone, with linear ramps over the next `edge` of the width.
+    Each side's border, which the network sees with the least context, comes from the pass in which that side
+    was the other one.
+    """
+    if disp.shape != flipped.shape or disp.dim() != 4:
+        raise ValueError(f"disp and flipped must be (B, 1, H, W) of one shape, got {tuple(disp.shape)} and {tuple(flipped.shape)}")
+    if not 0.0 < edge < 0.25:
+        raise ValueError(f"edge must be in (0, 0.25) of the width, got {edge}")
+    width = disp.shape[-1]
+    x = torch.linspace(0.0, 1.0, width, device=disp.device, dtype=disp.dtype)
+    left = (1.0 - (x - edge) / edge).clamp(0.0, 1.0)  # 1 over the left border, ramping to 0 at 2 * edge
+    right = left.flip(0)
+    return right * disp + left * flipped + (1.0 - left - right) * 0.5 * (disp + flipped)
+
+
 # ---------------------------------------------------------------------------- fixed-signature networks
 class DepthGraph(nn.Module):
     """image (B, 3, H, W) in [0, 1] -> depth (B, 1, H, W) in the network's units (scale 0 of the Depth-CNN)."""
@@ -258,13 +282,15 @@ class Predictor:
         device: where the networks run (`cpu`, `cuda`, `cuda:1`, ...).
         precision: `32`, or `bf16` for the networks under autocast (geometry stays float32).
         camera_height: h_c in metres for the scale step; None: the checkpoint's.
+        post_process: also run the Depth-CNN on each mirrored frame and blend the two disparities
+            (post_process_disparity, Monodepth2's `--post_process`): twice the depth cost, depth only.
         compile: run the three graphs through torch.compile with their weights frozen as constants (inductor
             folds the casts and pre-packs the convolutions): the same outputs to float rounding, faster per
             frame after a one-off compile for each input shape (BENCHMARKS.md, "Inference").
     """
 
     def __init__(self, model, spec: ModelSpec, device: str | torch.device = "cpu", precision: str | int = "32",
-                 camera_height: float | None = None, compile: bool = False) -> None:
+                 camera_height: float | None = None, compile: bool = False, post_process: bool = False) -> None:
         precision = str(precision)
         if precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
@@ -278,6 +304,7 @@ class Predictor:
         if not self.camera_height > 0:
             raise ValueError(f"camera_height must be > 0 metres, got {camera_height!r}")
         self.model.camera_height = self.camera_height
+        self.post_process = bool(post_process)
         # The graphs run inference copies with the encoders' BatchNorms folded into their convs (the same
         # outputs to float rounding, one pass fewer per feature map); `model` itself is left as trained.
         self.depth = DepthGraph(fold_batchnorm(model.depth_net))
@@ -299,12 +326,12 @@ class Predictor:
 
     @classmethod
     def from_checkpoint(cls, path: str | os.PathLike, device: str | torch.device = "cpu", precision: str | int = "32",
-                        camera_height: float | None = None, compile: bool = False) -> Predictor:
+                        camera_height: float | None = None, compile: bool = False, post_process: bool = False) -> Predictor:
         model, spec = load_model(path, device)
         if spec.size is None:
             raise ValueError(f"checkpoint {path} does not record its working resolution (written before checkpoints "
                              "carried it): build the Predictor from load_model's model with ModelSpec(height=, width=, ...)")
-        return cls(model, spec, device, precision, camera_height, compile)
+        return cls(model, spec, device, precision, camera_height, compile, post_process)
 
     @property
     def size(self) -> tuple[int, int]:
@@ -337,7 +364,7 @@ class Predictor:
         target = self._layout(target)
         out: dict = {"normal": None, "height": None, "s_T_t": None, "H": None}
         with self.autocast():
-            out["raw_depth"] = self._run_depth(target)
+            out["raw_depth"] = self._depth(target)
             if self._run_ground is not None:
                 out["normal"], out["height"] = self._run_ground(target)
             if source is not None:
@@ -350,6 +377,14 @@ class Predictor:
             # in float64: native pixels reach ~1e3, where float32 would round H p by ~1e-4 px
             out["H"] = plane_homography(K.double(), out["s_T_t"].double(), out["normal"].double(), out["height"].double())
         return out
+
+    def _depth(self, target: torch.Tensor) -> torch.Tensor:
+        """The Depth-CNN's depth (B, 1, h, w), flip post-processed where this predictor does so."""
+        if not self.post_process:
+            return self._run_depth(target)
+        both = self._run_depth(torch.cat([target, target.flip(-1)])).float()
+        direct, mirrored = both.chunk(2)
+        return 1.0 / post_process_disparity(1.0 / direct, 1.0 / mirrored.flip(-1))
 
     def to_working(self, image: torch.Tensor) -> torch.Tensor:
         """Images (B, 3, H0, W0) in [0, 1] resized to the working resolution as training resized them."""

@@ -248,7 +248,8 @@ def predict(cfg: DictConfig) -> dict:
         check_intrinsics_fit(given[0], image_size(source.paths[0]), given[1])
     camera_height = float(cfg.camera_height) if cfg.get("camera_height") is not None else None
     predictor = Predictor.from_checkpoint(cfg.ckpt_path, device=cfg.device, precision=str(cfg.precision),
-                                          camera_height=camera_height, compile=bool(cfg.get("compile", False)))
+                                          camera_height=camera_height, compile=bool(cfg.get("compile", False)),
+                                          post_process=bool(cfg.get("post_process", False)))
     if camera_height is not None:
         log_contradictions(predictor.spec, {"camera_height": camera_height}, "the predict command line")
     grid = BevGrid(tuple(cfg.bev.x_range), tuple(cfg.bev.z_range), float(cfg.bev.resolution))
@@ -300,6 +301,7 @@ def predict(cfg: DictConfig) -> dict:
         "end_to_end_fps": n / wall if wall > 0 else None,
         "device": str(predictor.device),
         "precision": predictor.precision,
+        "post_process": predictor.post_process,
         "intrinsics": {"K": K.tolist(), "source": K_source},
         "scale": {
             "camera_height_m": predictor.camera_height,

@@ -55,7 +55,8 @@ def _depth_table(depth: dict) -> list[str]:
         d = depth[mode]
         ratio = f"{_fmt(d.get('ratio_median'))} ± {_fmt(d.get('ratio_std'))}" if mode == "median" else "1 (metric)"
         rows.append([f"ours, {SCALE_MODE_LABELS[mode]}", *(_fmt(d.get(m)) for m in DEPTH_METRICS), ratio, _fmt(d.get("images"))])
-    return ["### Table 1: depth (Eigen split protocol: Garg crop, 1e-3..80 m)", "",
+    processed = ", flip post-processed (post_process=true)" if depth.get("post_process") else ""
+    return [f"### Table 1: depth (Eigen split protocol: Garg crop, 1e-3..80 m{processed})", "",
             *_table(["method", *DEPTH_HEADERS, "scale ratio (median ± std)", "images"], rows)]
 
 

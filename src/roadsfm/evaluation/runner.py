@@ -90,7 +90,7 @@ def load_predictor(cfg: DictConfig, ckpt_path: str, explicit: set[str]) -> Predi
     spec = dataclasses.replace(spec, height=int(cfg.data.height), width=int(cfg.data.width))
     height = float(cfg.camera_height) if "camera_height" in explicit else None
     return Predictor(model, spec, device=cfg.device, precision=str(cfg.precision), camera_height=height,
-                     compile=bool(cfg.get("compile", False)))
+                     compile=bool(cfg.get("compile", False)), post_process=bool(cfg.get("post_process", False)))
 
 
 # ---------------------------------------------------------------------------- sequence pass
@@ -313,6 +313,8 @@ def evaluate(cfg: DictConfig) -> dict:
     for seq in data.sequences:
         _evaluate_sequence(seq, model, ablation, data, cfg, metrics, figures, out_dir, wanted, precision, progress)
 
+    if "depth" in metrics:  # which depth it was: Monodepth2's tables give the post-processed rows apart
+        metrics["depth"]["post_process"] = bool(cfg.get("post_process", False))
     for private in [k for k in metrics if k.startswith("_")]:
         metrics.pop(private)  # per-image accumulators of the pooled means
     tables = report.format_tables(metrics)
