@@ -382,8 +382,7 @@ class Predictor:
         """The Depth-CNN's depth (B, 1, h, w), flip post-processed where this predictor does so."""
         if not self.post_process:
             return self._run_depth(target)
-        both = self._run_depth(torch.cat([target, target.flip(-1)])).float()
-        direct, mirrored = both.chunk(2)
+        direct, mirrored = self._run_depth(torch.cat([target, target.flip(-1)])).chunk(2)  # float32, as DepthGraph returns
         return 1.0 / post_process_disparity(1.0 / direct, 1.0 / mirrored.flip(-1))
 
     def to_working(self, image: torch.Tensor) -> torch.Tensor:

@@ -314,7 +314,7 @@ def evaluate(cfg: DictConfig) -> dict:
         _evaluate_sequence(seq, model, ablation, data, cfg, metrics, figures, out_dir, wanted, precision, progress)
 
     if "depth" in metrics:  # which depth it was: Monodepth2's tables give the post-processed rows apart
-        metrics["depth"]["post_process"] = bool(cfg.get("post_process", False))
+        metrics["depth"]["post_process"] = model.post_process
     for private in [k for k in metrics if k.startswith("_")]:
         metrics.pop(private)  # per-image accumulators of the pooled means
     tables = report.format_tables(metrics)
