@@ -49,7 +49,7 @@ def test_segment_command_writes_masks_of_the_image_size(raw_tree, tiny_segformer
         assert arr.shape == (375, 1242) and arr.dtype == np.uint8
         assert set(np.unique(arr)) <= {0, 255}
     assert not list((raw_tree / DRIVE / "road_02" / "data").glob(".*"))  # no temporary files left
-    assert "wrote 3 masks" in capsys.readouterr().out
+    assert "wrote 3 road masks" in capsys.readouterr().out
 
 
 def test_segment_skips_existing_masks(raw_tree, tiny_segformer):
@@ -67,6 +67,23 @@ def test_road_ids_pick_the_classes_counted_as_road(raw_tree, tiny_segformer):
                  progress=False)
     arr = np.asarray(Image.open(raw_tree / DRIVE / "road_02" / "data" / "0000000000.png"))
     assert (arr == 255).all()
+
+
+def test_vehicle_masks_go_where_the_vehicle_contact_term_reads_them(tmp_path, tiny_segformer, capsys):
+    from roadsfm.data.segment import CITYSCAPES_VEHICLE_IDS, vehicle_ids_of
+
+    img_dir = tmp_path / "odo" / "sequences" / "09" / "image_2"
+    img_dir.mkdir(parents=True)
+    Image.fromarray(np.random.default_rng(0).integers(0, 255, (64, 160, 3), dtype=np.uint8)).save(img_dir / "000000.png")
+    # every class a vehicle: every pixel is one
+    assert main(["--root", str(tmp_path / "odo"), "--layout", "odometry", "--model", str(tiny_segformer), "--vehicles",
+                 "--vehicle-ids", *map(str, range(19)), "--no-progress"]) == 0
+    assert (np.asarray(Image.open(tmp_path / "odo/sequences/09/vehicle_2/000000.png")) == 255).all()
+    assert not (tmp_path / "odo/sequences/09/road_2").exists() and "wrote 1 vehicle masks" in capsys.readouterr().out
+    net, _, _ = load_segmenter(str(tiny_segformer))
+    assert vehicle_ids_of(net) == list(CITYSCAPES_VEHICLE_IDS)  # its labels name no class: Cityscapes' ids
+    net.config.id2label = {**net.config.id2label, 3: "car", 7: "bus"}
+    assert vehicle_ids_of(net) == [3, 7] and vehicle_ids_of(net, [5]) == [5]
 
 
 def test_odometry_layout_writes_road_2_beside_image_2(tmp_path, tiny_segformer):

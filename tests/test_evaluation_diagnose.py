@@ -15,6 +15,7 @@ from train_helpers import compose_config, tiny_overrides
 
 import hydra
 from roadsfm.evaluation.diagnose import (
+    _format_plane,
     frame_yaw_deg,
     main,
     mixed_pose,
@@ -33,7 +34,7 @@ from roadsfm.evaluation.ground import normal_tilts_deg
 from roadsfm.evaluation.odometry import relative_yaw_deg
 from roadsfm.geometry.pose import relative_transform
 from roadsfm.models import DepthNet, PoseNet
-from roadsfm.module import RoadSfMModule
+from roadsfm.module import LossSettings, RoadSfMModule
 
 KITTI_GT = Path(__file__).parent / "fixtures" / "kitti_odometry" / "gt"
 
@@ -110,12 +111,15 @@ class TruePoseModel:
         self.truth = iter([(b["pose_gt"][:, 1:].clone(), b["plane_gt"][:, :3]) for b in batches])
         self.scale, self.pitch_offset_deg = scale, pitch_offset_deg
 
+        self.heights = iter([b["plane_gt"][:, 3].clone() for b in batches])
+
     def __call__(self, images):
         T, normal = next(self.truth)
+        height = next(self.heights)
         T[..., :3, 3] *= self.scale
         out = {"s_T_t": T}
-        if self.pitch_offset_deg is not None:  # a Ground-CNN that is off by a constant pitch
-            out["normal"] = tilt_normals(normal, self.pitch_offset_deg)
+        if self.pitch_offset_deg is not None:  # a Ground-CNN that is off by a constant pitch (its height exact)
+            out["normal"], out["height"] = tilt_normals(normal, self.pitch_offset_deg), height
         return out
 
 
@@ -146,6 +150,35 @@ def test_diagnosis_sees_a_too_long_translation_in_its_length_only(val_batches):
     assert landscape["direction"]["loss"] == pytest.approx(landscape["true"]["loss"], rel=1e-4)
     assert landscape["length"]["loss"] == pytest.approx(landscape["predicted"]["loss"], rel=1e-4)
     assert landscape["length"]["loss"][0] > landscape["true"]["loss"][0]
+
+
+def test_road_step_source_reads_the_step_length_off_the_road(val_batches):
+    # steps 20 % too long under the exact plane: the road gives the length back whatever the Pose-CNN's length, so
+    # the road-step pose's landscape is lowest at the true plane where the Pose-CNN's is lowest 1 deg off. The sweep
+    # reads the model's E_t grids: at 160x64 it needs the full resolution (downsample 1) to get within 2-6 cm.
+    offsets, sources = [-1.0, -0.5, 0.0, 0.5, 1.0], ("true", "predicted", "road_step")
+    grids = LossSettings.from_mapping({"step_sweep_resolution_m": 0.05, "step_sweep_downsample": 1})
+    results = {}
+    for scale in (1.0, 1.2):
+        model = TruePoseModel(val_batches, scale=scale, pitch_offset_deg=0.0)
+        model.loss_settings = grids
+        results[scale] = plane_diagnosis(model, val_batches, [0, -1, 1], offsets, sources=sources)
+    for fid in ("-1", "1"):
+        frame, exact = results[1.2]["frames"][fid], results[1.0]["frames"][fid]
+        road, pose_cnn = frame["road_step"]["translation_error_m"]["rms"], frame["translation_error_m"]["rms"]
+        assert frame["road_step"]["used"] == 1.0
+        assert road[2] < 0.5 * pose_cnn[2] and pose_cnn[2] > 0.15  # forward: 20 % of the step, then 2-6 cm
+        assert frame["road_step"] == exact["road_step"]  # the length is the road's, not the Pose-CNN's
+        landscape = frame["landscape"]
+        assert landscape["road_step"]["best_offset_deg"] == 0.0 and landscape["predicted"]["best_offset_deg"] == 1.0
+        assert landscape["road_step"]["loss"][2] < landscape["predicted"]["loss"][2]
+    assert "road-step translation error" in _format_plane(results[1.2])
+    # the default sources leave it out; asked for without a Ground-CNN, it is refused
+    assert "road_step" not in plane_diagnosis(TruePoseModel(val_batches, pitch_offset_deg=0.0), val_batches, [0, -1, 1], [0.0])["frames"]["1"]
+    with pytest.raises(ValueError, match="road_step source needs a model with a Ground-CNN"):
+        plane_diagnosis(TruePoseModel(val_batches), val_batches, [0, -1, 1], [0.0], sources=("road_step",))
+    with pytest.raises(ValueError, match="pose source must be one of"):
+        plane_diagnosis(TruePoseModel(val_batches), val_batches, [0, -1, 1], [0.0], sources=("road",))
 
 
 def test_diagnosis_needs_ground_truth_poses_and_planes(val_batches):

@@ -58,6 +58,22 @@ def test_ensure_world_regenerates_an_incomplete_world(tmp_path):
     assert is_complete(path) and (path / "odometry" / "sequences" / "00" / "image_2" / "000001.png").is_file()
 
 
+def test_ensure_world_renders_a_cached_world_of_an_older_generator_anew(tmp_path):
+    import json
+
+    from roadsfm.data.synthetic.config import GENERATOR_VERSION
+
+    path = ensure_world(tmp_path, MICRO)
+    current = tree_digest(path)
+    meta = json.loads((path / "world.json").read_text())
+    meta["generator_version"] = GENERATOR_VERSION - 1  # as the cache of the version before vehicle masks left it
+    (path / "world.json").write_text(json.dumps(meta))
+    for mask in (path / "odometry" / "sequences" / "00" / "vehicle_2").iterdir():
+        mask.unlink()
+    assert ensure_world(tmp_path, MICRO) == path
+    assert tree_digest(path) == current  # the same frames, with what this version writes beside them
+
+
 # train, val and test on three sequences of their own (MICRO's val reuses its test sequence)
 SPLIT3 = MICRO.replace(train_frames=(3,), val_frames=(3,), test_frames=(4,))
 

@@ -98,9 +98,9 @@ def test_every_frame_has_image_depth_masks_lidar_in_both_layouts(world, meta):
         n = s["frames"]
         odo = world / "odometry" / "sequences" / s["odometry"]
         drive = world / "raw" / s["raw_date"] / s["raw_drive"]
-        for sub in ("image_2", "depth_2", "road_2", "dynamic_2"):
+        for sub in ("image_2", "depth_2", "road_2", "dynamic_2", "vehicle_2"):
             assert sorted(p.name for p in (odo / sub).iterdir()) == [f"{f:06d}.png" for f in range(n)]
-        for sub, ext in (("image_02", "png"), ("road_02", "png"), ("velodyne_points", "bin")):
+        for sub, ext in (("image_02", "png"), ("road_02", "png"), ("vehicle_02", "png"), ("velodyne_points", "bin")):
             assert sorted(p.name for p in (drive / sub / "data").iterdir()) == [f"{f:010d}.{ext}" for f in range(n)]
         assert len((odo / "times.txt").read_text().split()) == n
         assert len(np.loadtxt(odo / "planes_2.txt").reshape(-1, 4)) == n
@@ -356,6 +356,18 @@ def test_dynamic_mask_flags_the_pixels_that_do_not_follow_ego_motion(sequences):
     assert dyn.numel() > 200  # the tiny world does show moving vehicles
     assert dyn.mean() < 0.5
     assert static.mean() > 0.85
+
+
+def test_vehicle_mask_holds_every_car_the_moving_ones_and_the_parked(sequences):
+    """vehicle_2 is a segmenter's vehicle class: every moving car's pixel (dynamic_2) and the parked cars', never
+    the road's."""
+    vehicle = dynamic = parked = 0
+    for seq in sequences:
+        for f in range(0, len(seq.poses), 5):
+            veh, dyn, road = seq.mask("vehicle", f), seq.mask("dynamic", f), seq.mask("road", f)
+            assert not (dyn & ~veh).any() and not (veh & road).any()
+            vehicle, dynamic, parked = vehicle + int(veh.sum()), dynamic + int(dyn.sum()), parked + int((veh & ~dyn).sum())
+    assert dynamic > 100 and parked > 100 and vehicle == dynamic + parked
 
 
 def test_road_is_poor_in_keypoints_compared_with_the_rest_of_the_scene():

@@ -19,3 +19,4 @@ missing_mask: error   # error | skip_homography
 val_depth: false
 seed: ${seed}
 vertical_labels: ${roadsfm.positive:${oc.select:loss.vertical,0}}   # the labels of E_v, where loss.vertical > 0
+vehicle_masks: ${roadsfm.positive:${oc.select:loss.vehicle_contact,0}}   # the vehicle masks E_c reads, where loss.vehicle_contact > 0

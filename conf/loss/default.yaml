@@ -28,3 +28,8 @@ step_sweep_resolution_m: 0.1
 step_sweep_rotation_deg: 1.0   # the rotation's yaw is searched over +-this around the Pose-CNN's at the best length,
 step_sweep_rotation_resolution_deg: 0.25   # then the length once more (0: not searched)
 step_sweep_downsample: 2   # the sweep scores the road at 1/this of the training resolution
+vehicle_contact: 0.0       # weight of E_c (losses/vehicle_contact.py): a vehicle is no farther than where the ray of its
+                           # column's lowest vehicle pixel meets the Ground-CNN's plane (masks: data.vehicle_masks, a
+                           # segmenter's vehicle classes); against moving cars' depth (BENCHMARKS.md, issue 9 D)
+vehicle_contact_max_height_m: 1.4   # bounds the column's vehicle pixels up to this height above the ground there
+vehicle_contact_max_m: 40.0         # columns whose ceiling is beyond this (near the horizon) are left out

@@ -1,7 +1,8 @@
 """The LightningModule: owns the Depth-, Pose- and Ground-CNN and the optimizer, delegates losses.
 
-E = mu E_p + lambda E_s + xi E_h (METHOD.md) + road_depth E_r + vertical E_v + step_sweep E_t
-(losses.road_depth, losses.vertical, losses.step_sweep: this project's additions; 0 under loss=paper).
+E = mu E_p + lambda E_s + xi E_h (METHOD.md) + road_depth E_r + vertical E_v + step_sweep E_t + vehicle_contact E_c
+(losses.road_depth, losses.vertical, losses.step_sweep, losses.vehicle_contact: this project's additions; 0 under
+loss=paper).
 Networks may run under bf16 autocast; geometry and losses always run in float32.
 """
 
@@ -28,6 +29,7 @@ from roadsfm.losses import (
     min_reprojection_losses,
     reprojection_loss,
     road_depth_loss,
+    vehicle_contact_loss,
     road_forward,
     smoothness_loss,
     step_sweep_loss,
@@ -41,7 +43,8 @@ from roadsfm.visualize import log_images, validation_panels
 
 SCALE_MODES = ("height", "none")
 NONFINITE_POLICIES = ("raise", "skip")
-LOGGED_TERMS = ("photometric", "smoothness", "homography", "road_depth", "lateral", "vertical", "step_sweep")
+LOGGED_TERMS = ("photometric", "smoothness", "homography", "road_depth", "lateral", "vertical", "step_sweep",
+                "vehicle_contact")
 
 
 @dataclass(frozen=True)
@@ -76,6 +79,11 @@ class LossSettings:
     step_sweep_rotation_deg: float = 1.0
     step_sweep_rotation_resolution_deg: float = 0.25
     step_sweep_downsample: int = 2
+    # The vehicle contact ceiling E_c (losses.vehicle_contact), not in the paper: a vehicle pixel's depth at most
+    # where the ray of its column's lowest vehicle pixel meets the Ground-CNN's plane (masks: data.vehicle_masks).
+    vehicle_contact: float = 0.0
+    vehicle_contact_max_height_m: float = 1.4  # the pixels bounded: up to this height above the ground there
+    vehicle_contact_max_m: float = 40.0  # columns whose ceiling lies beyond this are left out
 
     def __post_init__(self) -> None:
         if self.scale_mode not in SCALE_MODES:
@@ -91,7 +99,11 @@ class LossSettings:
             raise ValueError(f"loss.step_sweep_downsample must be an integer >= 1, got {self.step_sweep_downsample!r}")
         sweep_grids(self.step_sweep_max_m, self.step_sweep_resolution_m, self.step_sweep_rotation_deg,
                     self.step_sweep_rotation_resolution_deg)
-        for name in ("mu", "smoothness", "xi", "road_depth", "lateral", "vertical", "step_sweep"):
+        for name in ("vehicle_contact_max_height_m", "vehicle_contact_max_m"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value > 0):
+                raise ValueError(f"loss.{name} must be > 0 metres, got {value!r}")
+        for name in ("mu", "smoothness", "xi", "road_depth", "lateral", "vertical", "step_sweep", "vehicle_contact"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 key = "lambda" if name == "smoothness" else name
@@ -194,14 +206,16 @@ class RoadSfMModule(L.LightningModule):
         settings = self.loss_settings
         if ground_net is None and (
             settings.xi > 0 or settings.road_depth > 0 or settings.vertical > 0 or settings.step_sweep > 0
-            or settings.scale_mode != "none"
+            or settings.vehicle_contact > 0 or settings.scale_mode != "none"
         ):
             raise ValueError(
                 "without a Ground-CNN (model.ground_net=null) the homography loss, the road depth-plane term, the "
-                "vertical-structure term, the road step sweep and the height scale step are undefined: set loss.xi=0, "
-                "loss.road_depth=0, loss.vertical=0, loss.step_sweep=0 and loss.scale_mode=none (got "
+                "vertical-structure term, the road step sweep, the vehicle contact ceiling and the height scale step "
+                "are undefined: set loss.xi=0, loss.road_depth=0, loss.vertical=0, loss.step_sweep=0, "
+                "loss.vehicle_contact=0 and loss.scale_mode=none (got "
                 f"xi={settings.xi}, road_depth={settings.road_depth}, vertical={settings.vertical}, "
-                f"step_sweep={settings.step_sweep}, scale_mode={settings.scale_mode!r})"
+                f"step_sweep={settings.step_sweep}, vehicle_contact={settings.vehicle_contact}, "
+                f"scale_mode={settings.scale_mode!r})"
             )
         self.depth_net = depth_net
         self.pose_net = pose_net
@@ -364,6 +378,17 @@ class RoadSfMModule(L.LightningModule):
                     batch.get("road_mask_valid"), routing=s.road_depth_routing, max_plane_depth=s.road_depth_max_m,
                 ).loss
                 terms["total"] = terms["total"] + self.road_depth_weight * terms["road_depth"]
+            if self.ground_net is not None and s.vehicle_contact > 0:
+                if "vehicle_mask" not in batch:
+                    raise ValueError("loss.vehicle_contact > 0 needs the frames' vehicle masks: set data.vehicle_masks=true "
+                                     "(the data configs set it from loss.vehicle_contact) or loss.vehicle_contact=0")
+                # the network's depth D with the Ground-CNN's h_t, as E_r
+                terms["vehicle_contact"] = vehicle_contact_loss(
+                    out["raw_depth"][0], out["normal"], out["height"], inv_K, batch["vehicle_mask"].float(),
+                    batch.get("vehicle_mask_valid"), max_height_m=s.vehicle_contact_max_height_m,
+                    max_plane_depth=s.vehicle_contact_max_m,
+                ).loss
+                terms["total"] = terms["total"] + s.vehicle_contact * terms["vehicle_contact"]
             if self.ground_net is not None and s.step_sweep > 0:
                 terms["step_sweep"], terms["step_sweep_trusted"] = self._step_sweep_loss(target, sources, K, batch, out)
                 terms["total"] = terms["total"] + s.step_sweep * terms["step_sweep"]

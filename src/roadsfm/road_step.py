@@ -28,6 +28,16 @@ from .losses.step_sweep import road_forward, sweep_grids, sweep_step_length
 MIN_ALONG_M = 0.05
 
 
+def sweep_settings(loss_settings) -> dict:
+    """road_steps' grid arguments from a model's E_t settings (module.LossSettings: conf/loss step_sweep_*);
+    None (a model without them): {}, road_steps' own defaults, which are E_t's."""
+    s = loss_settings
+    if s is None:
+        return {}
+    return dict(max_m=s.step_sweep_max_m, resolution_m=s.step_sweep_resolution_m, rotation_deg=s.step_sweep_rotation_deg,
+                rotation_resolution_deg=s.step_sweep_rotation_resolution_deg, downsample=s.step_sweep_downsample)
+
+
 class RoadSteps(NamedTuple):
     """s_T_t (B, 4, 4) float32 with each used pair's translation scaled to the road's length; used (B,) bool:
     the pairs whose step came from the road; length (B,) L* in metres; along (B,) the Pose-CNN's t . R u."""

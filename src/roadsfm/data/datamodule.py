@@ -51,7 +51,8 @@ class _FramesDataModule(L.LightningDataModule):
                  mask_folder: str = "road_{cam}", mask_root: str | None = None, crop: Sequence[int] | None = None,
                  val_depth: bool = True, seed: int = 0, persistent_workers: bool = False,
                  pin_memory: bool = False, eval_batch_size: int | None = None,
-                 test_frame_ids: Sequence[int] | None = None, vertical_labels: bool = False) -> None:
+                 test_frame_ids: Sequence[int] | None = None, vertical_labels: bool = False,
+                 vehicle_masks: bool = False, vehicle_mask_folder: str = "vehicle_{cam}") -> None:
         super().__init__()
         check_working_size(int(height), int(width))  # fail at construction, before any data is touched
         self.height, self.width = int(height), int(width)
@@ -71,6 +72,7 @@ class _FramesDataModule(L.LightningDataModule):
         self.persistent_workers = bool(persistent_workers) and self.num_workers > 0
         self.pin_memory = bool(pin_memory)
         self.vertical_labels = bool(vertical_labels)
+        self.vehicle_rule = MaskRule(folder=vehicle_mask_folder, root=self.mask_rule.root) if vehicle_masks else None
         self.datasets: dict[str, FrameTupleDataset] = {}
 
     def _dataset_kwargs(self, stage: str) -> dict:
@@ -80,7 +82,8 @@ class _FramesDataModule(L.LightningDataModule):
                     flip_augment=self.flip_augment, jitter_p=self.jitter_p,
                     load_depth=(not train) and self.val_depth, mask_rule=self.mask_rule,
                     missing_mask=self.missing_mask, use_masks=self.use_masks, crop=self.crop, seed=self.seed,
-                    vertical_labels=self.vertical_labels and stage != "test")
+                    vertical_labels=self.vertical_labels and stage != "test",
+                    vehicle_rule=self.vehicle_rule if stage != "test" else None)
 
     def _make_dataset(self, stage: str) -> FrameTupleDataset:
         raise NotImplementedError
@@ -140,6 +143,10 @@ _COMMON_DOC = """
         seed: order and augmentation are functions of (seed, epoch, index).
         vertical_labels: train and val samples carry the up direction of their vertical structures
             (`vertical_normal`, `vertical_valid`), the label of E_v; the configs set it from loss.vertical.
+        vehicle_masks: train and val samples carry the frame's vehicle mask (`vehicle_mask`, `vehicle_mask_valid`:
+            a segmenter's vehicle classes, every car), the input of E_c; the configs set it from
+            loss.vehicle_contact. vehicle_mask_folder: its folder template (default `vehicle_{cam}`, under
+            mask_root when that is set).
 """
 
 
@@ -239,7 +246,8 @@ def check_generator_version(path: Path) -> int:
         )
     if version < GENERATOR_VERSION:
         was = {1: "a level camera at the nominal height, no mounting offset, the version-2 road layout",
-               2: "straights of 40-180 m and gentle curves, fewer turns than KITTI"}.get(version, "an older model")
+               2: "straights of 40-180 m and gentle curves, fewer turns than KITTI",
+               3: "no vehicle masks"}.get(version, "an older model")
         log.info("%s: a world of generator version %d (%s); its GT is read as before; regenerate it for the current "
                  "road-plane model and road layout", path, version, was)
     return version

@@ -88,6 +88,10 @@ class FrameTupleDataset(Dataset):
             mask), the label of the Ground-CNN's E_v (losses.vertical); about 20 ms a 640x192 frame.
         depth_offset: pixel offset for raw velodyne projection at working size (0: the project's pixel
             convention; the Eigen export's 1 is for native-size evaluation GT, see kitti.depth).
+        vehicle_rule: where the frames' vehicle masks live (a segmenter's vehicle classes: every car, parked
+            or moving; the synthetic world's `vehicle_2`), the input of E_c (losses.vehicle_contact); None:
+            not read. Adds `vehicle_mask` (1, H, W) and `vehicle_mask_valid`; a missing one is handled by
+            `missing_mask` as a road mask is (`skip_homography`: vehicle_mask_valid False).
     """
 
     def __init__(self, layout: KittiRawLayout | KittiOdometryLayout, entries: Sequence[SplitEntry], height: int,
@@ -96,7 +100,7 @@ class FrameTupleDataset(Dataset):
                  color_augment: bool = True, flip_augment: bool = True, jitter_p: float = JITTER_PROBABILITY,
                  load_depth: bool | None = None, mask_rule: MaskRule | None = None, missing_mask: str = "error",
                  use_masks: bool = True, crop: Sequence[int] | None = None, seed: int = 0,
-                 depth_offset: int = 0, vertical_labels: bool = False) -> None:
+                 depth_offset: int = 0, vertical_labels: bool = False, vehicle_rule: MaskRule | None = None) -> None:
         check_working_size(height, width)
         frame_ids = tuple(int(f) for f in frame_ids)
         if not frame_ids or frame_ids[0] != 0 or len(set(frame_ids)) != len(frame_ids):
@@ -129,6 +133,7 @@ class FrameTupleDataset(Dataset):
         self.seed = int(seed)
         self.depth_offset = int(depth_offset)
         self.vertical_labels = bool(vertical_labels)
+        self.vehicle_rule = vehicle_rule
         self._vertical_cache: dict[int, tuple[np.ndarray, bool]] = {}
         self.epoch = 0
         self._check_inputs()
@@ -165,6 +170,21 @@ class FrameTupleDataset(Dataset):
             if not self.has_mask.all():
                 log.warning("%d of %d frames have no road mask: homography loss off for them",
                             (~self.has_mask).sum(), len(self.entries))
+
+        self.has_vehicle_mask = np.zeros(len(self.entries), dtype=bool)
+        if self.vehicle_rule is not None:
+            for i, e in enumerate(self.entries):
+                self.has_vehicle_mask[i] = index.exists(self._mask_path(e, self.vehicle_rule))
+            if self.missing_mask == "error" and not self.has_vehicle_mask.all():
+                bad = [str(self._mask_path(self.entries[i], self.vehicle_rule)) for i in np.flatnonzero(~self.has_vehicle_mask)[:5]]
+                raise MissingFileError(
+                    f"{(~self.has_vehicle_mask).sum()} of {len(self.entries)} vehicle masks are missing, e.g. {bad}. "
+                    "loss.vehicle_contact > 0 reads them: write them with `python -m roadsfm.data.segment --vehicles`, "
+                    "regenerate a synthetic world written before generator version 4 (which has none), or set "
+                    "loss.vehicle_contact=0.")
+            if not self.has_vehicle_mask.all():
+                log.warning("%d of %d frames have no vehicle mask: the vehicle contact term is off for them",
+                            (~self.has_vehicle_mask).sum(), len(self.entries))
 
         self.has_depth = np.zeros(len(self.entries), dtype=bool)
         if self.load_depth:
@@ -212,8 +232,19 @@ class FrameTupleDataset(Dataset):
                 missing.append((fid, frame, path))
         return missing
 
-    def _mask_path(self, e: SplitEntry) -> Path:
-        return self.mask_rule.mask_path(self.layout.image_path(e.folder, e.frame, e.side), self.layout.root)
+    def _mask_path(self, e: SplitEntry, rule: MaskRule | None = None) -> Path:
+        """The road mask of `e` (or the mask `rule` places)."""
+        return (rule or self.mask_rule).mask_path(self.layout.image_path(e.folder, e.frame, e.side), self.layout.root)
+
+    def _read_mask(self, path: Path, kind: str, image: Path, native: tuple[int, int],
+                   box: tuple[int, int, int, int]) -> np.ndarray:
+        """A mask (h, w) uint8 of the cropped native frame, checked against its image's size."""
+        m = read_mask(path)
+        if m.shape != native:
+            raise DatasetError(f"{kind} mask {path} is {m.shape[1]}x{m.shape[0]}, but its image {image} is "
+                               f"{native[1]}x{native[0]}")
+        left, top, right, bottom = box
+        return m[top:bottom, left:right]
 
     # ---------------------------------------------------------------- loading
     def __len__(self) -> int:
@@ -298,15 +329,14 @@ class FrameTupleDataset(Dataset):
         mask_valid = False
         native_mask = None
         if self.use_masks and self.has_mask[index]:
-            mpath = self._mask_path(e)
-            m = read_mask(mpath)
-            if m.shape != native:
-                raise DatasetError(f"road mask {mpath} is {m.shape[1]}x{m.shape[0]}, but its image {paths[0]} is "
-                                   f"{native[1]}x{native[0]}")
-            m = m[top:bottom, left:right]
+            m = self._read_mask(self._mask_path(e), "road", paths[0], native, box)
             native_mask = m > 0
             mask = resize_nearest(m, self.size)
             mask_valid = True
+        vehicle = torch.zeros(1, *self.size)
+        if self.vehicle_rule is not None and self.has_vehicle_mask[index]:
+            vehicle = resize_nearest(self._read_mask(self._mask_path(e, self.vehicle_rule), "vehicle", paths[0], native, box),
+                                     self.size)
         if self.vertical_labels:
             vertical, vertical_valid = self._vertical_label(index, stack[0], box, native_mask)
 
@@ -323,7 +353,7 @@ class FrameTupleDataset(Dataset):
             plane = self.layout.planes(e.folder, e.side)[e.frame].copy()
 
         if flip:
-            images, mask, depth = images.flip(-1), mask.flip(-1), depth.flip(-1)
+            images, mask, depth, vehicle = images.flip(-1), mask.flip(-1), depth.flip(-1), vehicle.flip(-1)
             K = flip_intrinsics(K, self.size[1])
             pose = _MIRROR @ pose @ _MIRROR
             plane[0] = -plane[0]
@@ -348,6 +378,9 @@ class FrameTupleDataset(Dataset):
             "flipped": torch.tensor(bool(flip)),
             "stride": torch.tensor(stride, dtype=torch.int64),
         }
+        if self.vehicle_rule is not None:
+            sample["vehicle_mask"] = (vehicle > 0).float()
+            sample["vehicle_mask_valid"] = torch.tensor(bool(self.has_vehicle_mask[index]))
         if self.vertical_labels:
             sample["vertical_normal"] = torch.from_numpy(vertical).float()
             sample["vertical_valid"] = torch.tensor(bool(vertical_valid))

@@ -31,6 +31,10 @@ from .masks import MaskRule
 
 # Cityscapes' train id of `road` (SegFormer's Cityscapes checkpoints use these ids)
 CITYSCAPES_ROAD_ID = 0
+# The vehicle classes (the vehicle masks of E_c, losses.vehicle_contact) by name, and their Cityscapes train ids
+# (car 13, truck 14, bus 15, train 16, motorcycle 17, bicycle 18) for a model whose labels do not name them.
+VEHICLE_LABELS = ("car", "truck", "bus", "train", "motorcycle", "bicycle")
+CITYSCAPES_VEHICLE_IDS = (13, 14, 15, 16, 17, 18)
 # ImageNet statistics: SegFormer's image processor default when a model folder has no preprocessor config
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -95,6 +99,16 @@ def road_ids_of(model, road_label: str | None, road_ids: list[int] | None) -> li
     return [CITYSCAPES_ROAD_ID]
 
 
+def vehicle_ids_of(model, vehicle_ids: list[int] | None = None) -> list[int]:
+    """Class ids counted as vehicles: explicit ids, else those of VEHICLE_LABELS in the model's labels, else
+    Cityscapes' (CITYSCAPES_VEHICLE_IDS)."""
+    if vehicle_ids:
+        return [int(i) for i in vehicle_ids]
+    id2label = {int(k): str(v).lower() for k, v in (getattr(model.config, "id2label", None) or {}).items()}
+    hits = sorted(i for i, name in id2label.items() if name in VEHICLE_LABELS)
+    return hits or list(CITYSCAPES_VEHICLE_IDS)
+
+
 def find_images(root: str | os.PathLike, layout: str) -> list[Path]:
     """All colour camera images of a tree: raw `*/*/image_0{2,3}/data/*`, odometry `sequences/*/image_{2,3}/*`."""
     root = Path(root)
@@ -131,12 +145,16 @@ def predict_road(model, images: torch.Tensor, mean, std, road_ids: list[int],
 def segment_tree(root: str | os.PathLike, layout: str, model: str, batch_size: int = 4, device: str = "cpu",
                  road_label: str | None = None, road_ids: list[int] | None = None,
                  inference_size: tuple[int, int] | None = None, mask_rule: MaskRule | None = None,
-                 overwrite: bool = False, progress: bool = True, offline: bool = False) -> SegmentReport:
-    """Write a road mask for every colour image of the tree that has none yet (all with overwrite)."""
+                 overwrite: bool = False, progress: bool = True, offline: bool = False, vehicles: bool = False,
+                 vehicle_ids: list[int] | None = None) -> SegmentReport:
+    """Write a road mask for every colour image of the tree that has none yet (all with overwrite).
+
+    vehicles: write vehicle masks instead (the classes of vehicle_ids_of; default folder `vehicle_{cam}`, where
+    data.vehicle_masks looks), the input of the vehicle contact term E_c."""
     from tqdm.auto import tqdm
 
     root = Path(root)
-    rule = mask_rule or MaskRule()
+    rule = mask_rule or MaskRule(folder="vehicle_{cam}" if vehicles else "road_{cam}")
     images = find_images(root, layout)
     todo = [(p, rule.mask_path(p, root)) for p in images]
     skipped = 0 if overwrite else sum(m.is_file() for _, m in todo)
@@ -145,7 +163,7 @@ def segment_tree(root: str | os.PathLike, layout: str, model: str, batch_size: i
     if not todo:
         return SegmentReport(written=0, skipped=skipped, total=len(images))
     net, mean, std = load_segmenter(model, device, offline=offline)
-    ids = road_ids_of(net, road_label, road_ids)
+    ids = vehicle_ids_of(net, vehicle_ids) if vehicles else road_ids_of(net, road_label, road_ids)
     written = 0
     pending: dict[tuple[int, int], list[tuple[Path, np.ndarray]]] = defaultdict(list)
 
@@ -160,7 +178,7 @@ def segment_tree(root: str | os.PathLike, layout: str, model: str, batch_size: i
         bar.update(len(items))
 
     # images of one size go into one batch; KITTI trees hold a handful of sizes
-    with tqdm(total=len(todo), desc="road masks", unit="img", disable=not progress) as bar:
+    with tqdm(total=len(todo), desc="vehicle masks" if vehicles else "road masks", unit="img", disable=not progress) as bar:
         for ipath, mpath in todo:
             arr = read_image(ipath)
             size = arr.shape[:2]
@@ -184,7 +202,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--road-ids", type=int, nargs="+", default=None, help="class ids counted as road")
     parser.add_argument("--inference-size", type=int, nargs=2, metavar=("H", "W"), default=None,
                         help="run the network at this size (default: the image's own)")
-    parser.add_argument("--mask-folder", default="road_{cam}", help="mask folder template replacing image_<cam>")
+    parser.add_argument("--vehicles", action="store_true",
+                        help="write vehicle masks (car, truck, bus, train, motorcycle, bicycle) instead of road masks: "
+                             "the input of loss.vehicle_contact")
+    parser.add_argument("--vehicle-ids", type=int, nargs="+", default=None,
+                        help="class ids counted as vehicles (default: the model's labels of those classes, else Cityscapes' 13-18)")
+    parser.add_argument("--mask-folder", default=None,
+                        help="mask folder template replacing image_<cam> (default road_{cam}, or vehicle_{cam} with --vehicles)")
     parser.add_argument("--mask-root", default=None, help="write masks into this tree instead of beside the images")
     parser.add_argument("--overwrite", action="store_true", help="recompute masks that already exist")
     parser.add_argument("--offline", action="store_true", help="never contact the hub (local folder or cache only)")
@@ -194,12 +218,14 @@ def main(argv: list[str] | None = None) -> int:
         report = segment_tree(args.root, args.layout, args.model, batch_size=args.batch_size, device=args.device,
                               road_label=args.road_label, road_ids=args.road_ids,
                               inference_size=tuple(args.inference_size) if args.inference_size else None,
-                              mask_rule=MaskRule(folder=args.mask_folder, root=args.mask_root),
-                              overwrite=args.overwrite, progress=not args.no_progress, offline=args.offline)
+                              mask_rule=MaskRule(folder=args.mask_folder or ("vehicle_{cam}" if args.vehicles else "road_{cam}"),
+                                                 root=args.mask_root),
+                              overwrite=args.overwrite, progress=not args.no_progress, offline=args.offline,
+                              vehicles=args.vehicles, vehicle_ids=args.vehicle_ids)
     except (SegmentError, DatasetError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    print(f"wrote {report.written} masks, skipped {report.skipped} existing, {report.total} images")
+    print(f"wrote {report.written} {'vehicle' if args.vehicles else 'road'} masks, skipped {report.skipped} existing, {report.total} images")
     return 0
 
 

@@ -4,7 +4,8 @@ optimum off the true plane, and how much the plane in the camera frame varies al
 `python -m roadsfm.evaluation.diagnose plane CKPT [overrides]` loads a checkpoint and, on validation batches
 with GT poses and planes (the synthetic world), prints the Pose-CNN's errors, the Ground-CNN's offsets and the
 homography loss over pitch (or roll) offsets of the true plane under the true pose, the predicted pose, and
-mixes of the two (one error at a time). `... trajectory POSES.txt ...` prints the pitch of the road ahead in the camera frame along
+mixes of the two (one error at a time), and under the road-step pose (`--sources ... road_step`: the Pose-CNN's
+rotation with the step length the road gives through the Ground-CNN's plane). `... trajectory POSES.txt ...` prints the pitch of the road ahead in the camera frame along
 KITTI-format trajectories (KITTI's GT or a synthetic world's), the spread a Ground-CNN has to track, and how
 much the drives turn (the per-frame yaw a Pose-CNN has to learn).
 `... homography CKPT [overrides]` splits a checkpoint's road homography error on evaluate.py's synthetic
@@ -31,6 +32,7 @@ from ..geometry import TILTS, plane_homography, pose_vec_to_transform, tilt_norm
 from ..geometry.pose import relative_transform
 from ..gridmin import parabola_minimum
 from ..losses import homography_loss, road_depth_loss
+from ..road_step import road_steps, sweep_settings
 from . import readout
 from .ground import ground_normal_errors, normal_angle_deg, normal_tilts_deg
 from .homography import dense_homography_error
@@ -40,6 +42,9 @@ from .odometry import MOVING_STEP_M, read_pose_file, relative_yaw_deg, trajector
 # the Pose-CNN's error put in (its whole rotation, its rotation error about one camera axis, its whole
 # translation, its translation direction at the true length, or its translation length along the true direction).
 POSE_SOURCES = ("true", "predicted", "rotation", "rotation_x", "rotation_y", "rotation_z", "translation", "direction", "length")
+# The plane diagnosis's sources: the mixes above and "road_step", the Pose-CNN's transform with each pair's step
+# length read off the road through the Ground-CNN's plane (roadsfm.road_step: evaluate.py's road-step odometry).
+PLANE_SOURCES = POSE_SOURCES + ("road_step",)
 # Tilt offsets of the plane (degrees) scanned by default: the Ground-CNN's pitch biases seen so far are 0.5-2.7 deg.
 DEFAULT_OFFSETS_DEG = tuple(np.round(np.arange(-1.5, 2.51, 0.25), 2).tolist())
 # The stretch of road ahead whose slope stands for the plane a camera sees (metres along the path): KITTI's
@@ -254,14 +259,21 @@ def plane_diagnosis(model, batches: Iterable[Mapping[str, torch.Tensor]], frame_
     "translation_error_m": {mean, rms} (x, y, z) of t_pred - t_gt, "shift_px": mean road-pixel shift of
     the homography from the Pose-CNN's errors ("predicted", "rotation", "translation") and from a +1 deg
     tilt of the true plane ("tilt_1deg"), "landscape": {source: {"loss", "best_offset_deg"}}}}}.
+
+    sources: POSE_SOURCES's mixes of the Pose-CNN's and the true pose, and "road_step": the Pose-CNN's transform
+    with its step length from the road (road_step.road_steps on the pair, the model's plane and the target's road
+    mask, with the model's E_t grids). That one needs the model's "normal" and "height", and adds to each frame
+    "road_step": {"used": the share of pairs whose length came from the road, "translation_error_m": {mean, rms}}.
     """
     for source in sources:
-        if source not in POSE_SOURCES:
-            raise ValueError(f"pose source must be one of {POSE_SOURCES}, got {source!r}")
+        if source not in PLANE_SOURCES:
+            raise ValueError(f"pose source must be one of {PLANE_SOURCES}, got {source!r}")
+    with_road_step = "road_step" in sources
+    grids = sweep_settings(getattr(model, "loss_settings", None)) if with_road_step else {}
     if tilt not in TILTS:
         raise ValueError(f"tilt must be one of {TILTS}, got {tilt!r}")
     fids = [int(f) for f in frame_ids[1:]]
-    acc = {f: {"rot": [], "rot_pred": [], "rot_gt": [], "trans": [], "loss": {s: 0.0 for s in sources},
+    acc = {f: {"rot": [], "rot_pred": [], "rot_gt": [], "trans": [], "road_trans": [], "road_used": [], "loss": {s: 0.0 for s in sources},
                "shift": {k: [] for k in ("predicted", "rotation", "translation", "tilt_1deg")}} for f in fids}
     batches_seen, samples = 0, 0
     normals, gt_normals = [], []
@@ -272,6 +284,8 @@ def plane_diagnosis(model, batches: Iterable[Mapping[str, torch.Tensor]], frame_
             out = model(batch["image"])
             images, K = batch["image"].float(), batch["K"].float()
             plane, mask = batch["plane_gt"].float(), batch["road_mask"].float()
+            if with_road_step and (out.get("normal") is None or out.get("height") is None):
+                raise ValueError("the road_step source needs a model with a Ground-CNN (its normal and height)")
             if out.get("normal") is not None:
                 normals.append(out["normal"].float().numpy())
                 gt_normals.append(plane[:, :3].numpy())
@@ -286,8 +300,13 @@ def plane_diagnosis(model, batches: Iterable[Mapping[str, torch.Tensor]], frame_
                 for name in ("predicted", "rotation", "translation"):
                     a["shift"][name].append(homography_shift_px(K, mixed_pose(pred_T, gt_T, name), plane, gt_T, plane, mask))
                 a["shift"]["tilt_1deg"].append(homography_shift_px(K, gt_T, tilted, gt_T, plane, mask))
+                if with_road_step:
+                    steps = road_steps(images[:, 0], images[:, j + 1], K, pred_T, out["normal"].float(), out["height"].float(),
+                                       mask, source_before_target=fid < 0, **grids)
+                    a["road_trans"].append((steps.s_T_t[:, :3, 3] - gt_T[:, :3, 3]).numpy())
+                    a["road_used"].append(steps.used.numpy())
                 for source in sources:
-                    T = mixed_pose(pred_T, gt_T, source)
+                    T = steps.s_T_t if source == "road_step" else mixed_pose(pred_T, gt_T, source)
                     a["loss"][source] += tilt_landscape(images[:, 0], images[:, j + 1], K, T, plane, mask, offsets_deg, tilt).numpy()
             batches_seen += 1
             samples += images.shape[0]
@@ -306,6 +325,9 @@ def plane_diagnosis(model, batches: Iterable[Mapping[str, torch.Tensor]], frame_
             "shift_px": {k: round(float(np.nanmean(np.concatenate(v))), 4) for k, v in a["shift"].items()},
             "landscape": landscape,
         }
+        if with_road_step:
+            frames[str(fid)]["road_step"] = {"used": round(float(np.concatenate(a["road_used"]).mean()), 4),
+                                             "translation_error_m": _stats(a["road_trans"])}
     ground = ground_normal_errors(np.concatenate(normals), np.concatenate(gt_normals)) if normals else None
     return {"samples": samples, "tilt": tilt, "offsets_deg": list(offsets_deg), "ground": ground, "frames": frames}
 
@@ -566,6 +588,10 @@ def _format_plane(result: dict) -> str:
             f"  road-pixel shift px: Pose-CNN {shift['predicted']}, its rotation {shift['rotation']}, "
             f"its translation {shift['translation']}; +1 deg of plane {result['tilt']} {shift['tilt_1deg']}",
         ]
+        if "road_step" in r:
+            rs = r["road_step"]
+            lines.append(f"  road-step translation error m (x, y, z): mean {_vec(rs['translation_error_m']['mean'])}  "
+                         f"rms {_vec(rs['translation_error_m']['rms'])}; length from the road on {100 * rs['used']:.0f} % of pairs")
         for source, s in r["landscape"].items():
             lines.append(f"  {source:<11} best {s['best_offset_deg']:+.2f}  " + " ".join(f"{x:.5f}" for x in s["loss"]))
     return "\n".join(lines)
@@ -619,7 +645,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="batches of the validation or the training split (add data.flip_augment=false for unflipped ones)")
     p.add_argument("--tilt", choices=TILTS, default="pitch", help="which tilt of the plane to scan (default pitch)")
     p.add_argument("--offsets", type=float, nargs="+", default=list(DEFAULT_OFFSETS_DEG), help="tilt offsets, degrees")
-    p.add_argument("--sources", nargs="+", default=list(POSE_SOURCES), choices=POSE_SOURCES)
+    p.add_argument("--sources", nargs="+", default=list(POSE_SOURCES), choices=PLANE_SOURCES,
+                   help="poses to scan under (default: every mix of POSE_SOURCES; road_step: the road-step pose, "
+                        "which needs a Ground-CNN)")
     p.add_argument("--out", type=Path, help="also write the result as JSON here")
     t = sub.add_parser("trajectory", help="pitch of the road ahead and per-frame yaw along KITTI-format pose files")
     t.add_argument("poses", nargs="+", type=Path, help="KITTI pose files (12 numbers a line)")

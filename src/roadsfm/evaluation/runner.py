@@ -29,7 +29,7 @@ from roadsfm.geometry import plane_homography
 from roadsfm.geometry.verticals import vertical_normal
 from roadsfm.inference import Predictor, load_model, log_contradictions
 from roadsfm.progress import counter, track
-from roadsfm.road_step import road_steps
+from roadsfm.road_step import road_steps, sweep_settings
 
 from . import report
 from .baselines import OrbVisualOdometry, estimate_road_homography
@@ -124,15 +124,6 @@ def sequence_dataset(layout, seq: str, frames: list[int], size) -> FrameTupleDat
     )
 
 
-def _road_step_grids(predictor: Predictor) -> dict:
-    """road_step.road_steps' grids from the checkpoint's E_t settings (conf/loss step_sweep_*)."""
-    s = getattr(predictor.model, "loss_settings", None)
-    if s is None:
-        return {}
-    return dict(max_m=s.step_sweep_max_m, resolution_m=s.step_sweep_resolution_m, rotation_deg=s.step_sweep_rotation_deg,
-                rotation_resolution_deg=s.step_sweep_rotation_resolution_deg, downsample=s.step_sweep_downsample)
-
-
 def predict_sequence(predictor: Predictor, layout, seq: str, frames: list[int], batch_size: int,
                      gt_depth_fn=None, keep_examples: int = 3, progress: bool = True,
                      road_step: bool = False) -> SequencePrediction:
@@ -145,7 +136,7 @@ def predict_sequence(predictor: Predictor, layout, seq: str, frames: list[int], 
     # H_{t->t-1} between native pixels straight from the native K (the working K is its resized copy)
     K_native = torch.as_tensor(layout.intrinsics(seq, "l"), dtype=torch.float64, device=predictor.device)
     rel, normals, heights, road_rel, road_used = [], [], [], [], []
-    grids = _road_step_grids(predictor) if road_step else {}
+    grids = sweep_settings(getattr(predictor.model, "loss_settings", None)) if road_step else {}
     pred = SequencePrediction(frames=list(frames), rel_poses=np.zeros((0, 4, 4)), normals=None, heights=None)
     bar = counter(len(dataset), f"sequence {seq}", enabled=progress)
     for batch in loader:

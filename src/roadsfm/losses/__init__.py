@@ -1,5 +1,6 @@
 """The training losses as pure functions: photometric, smoothness, road homography, road depth-plane
-consistency, the lateral motion prior, the vertical-structure term, the road step sweep, scale step (METHOD.md)."""
+consistency, the lateral motion prior, the vertical-structure term, the road step sweep, the vehicle contact ceiling,
+scale step (METHOD.md)."""
 
 from .homography import HomographyLossOutput, homography_loss
 from .photometric import (
@@ -17,6 +18,7 @@ from .road_depth import ROUTINGS, RoadDepthLossOutput, road_depth_loss
 from .scale import SCALE_MODES, apply_scale, depth_scale
 from .smoothness import smoothness_loss
 from .step_sweep import StepSweep, road_forward, step_sweep_loss, sweep_grids, sweep_step_length
+from .vehicle_contact import VehicleContactOutput, contact_ceiling, vehicle_contact_loss
 from .vertical import vertical_loss
 
 __all__ = [
@@ -27,7 +29,9 @@ __all__ = [
     "HomographyLossOutput",
     "RoadDepthLossOutput",
     "StepSweep",
+    "VehicleContactOutput",
     "apply_scale",
+    "contact_ceiling",
     "depth_scale",
     "homography_loss",
     "identity_error",
@@ -44,5 +48,6 @@ __all__ = [
     "sweep_grids",
     "sweep_step_length",
     "ssim_map",
+    "vehicle_contact_loss",
     "vertical_loss",
 ]

@@ -22,9 +22,10 @@ FRAME_RATE_HZ = 10.0
 KITTI_MOUNT_PITCH_DEG = 0.07
 KITTI_MOUNT_ROLL_DEG = 0.87
 # What the generator writes; world.json records it. Version 1 (no field) had a level camera.
+# 4: vehicle masks (vehicle_2: every car, parked or moving; its frames are version 3's, pixel for pixel);
 # 3: the road layout (shorter straights, tighter curves taken slower, drives that may start in a curve);
 # 2: the camera's mounting and body motion tilt the road plane; 1: a level camera at the nominal height.
-GENERATOR_VERSION = 3
+GENERATOR_VERSION = 4
 # The road layout before version 3, which world.json files of versions 1 and 2 do not record: straights
 # of 40-180 m, arcs of 40-160 m radius turning 20-80 deg, every drive starting on a straight.
 LEGACY_LAYOUT = {"straight_length_m": (40.0, 180.0), "curve_radius_m": (40.0, 160.0), "curve_angle_deg": (20.0, 80.0),

@@ -10,7 +10,7 @@ import torch
 
 from .config import WorldConfig
 from .render import cast, lambert, object_normals, object_table, shade_ground, shade_objects, sky_colour
-from .scene import KIND_BOX, KIND_CYLINDER, Objects, Road, Textures, make_objects, make_road
+from .scene import KIND_BOX, KIND_CYLINDER, MAT_CAR, MAT_GLASS, Objects, Road, Textures, make_objects, make_road
 from .trajectory import Trajectory, Traffic, make_traffic, make_trajectory
 
 NEAR = 0.05  # m: corners closer than this to the camera plane make an object's screen window the full image
@@ -41,12 +41,14 @@ def sample_grid(width: int, height: int, ss: int) -> tuple[np.ndarray, np.ndarra
 @dataclass
 class Frame:
     """A rendered camera frame: image (H, W, 3) uint8, depth (H, W) float32 z-depth (0 = none),
-    road (H, W) bool, dynamic (H, W) bool."""
+    road (H, W) bool, dynamic (H, W) bool (the cars that move), vehicle (H, W) bool (every car, parked or
+    moving: what a segmenter's vehicle classes give, with no word on which move)."""
 
     image: np.ndarray
     depth: np.ndarray
     road: np.ndarray
     dynamic: np.ndarray
+    vehicle: np.ndarray
 
 
 class SequenceWorld:
@@ -154,9 +156,11 @@ class SequenceWorld:
         depth[~np.isfinite(depth) | (depth > cfg.max_depth)] = 0.0
         id0 = hits.ident[0, :H, :W]
         if len(objects):
-            dynamic = (id0 >= 0) & (table[id0.clamp(min=0), 13] > 0)
+            attr = table[id0.clamp(min=0)]
+            dynamic = (id0 >= 0) & (attr[..., 13] > 0)
+            vehicle = (id0 >= 0) & ((attr[..., 8] == MAT_CAR) | (attr[..., 8] == MAT_GLASS))
         else:
-            dynamic = torch.zeros((H, W), dtype=torch.bool)
+            dynamic = vehicle = torch.zeros((H, W), dtype=torch.bool)
 
         t = hits.t.reshape(-1)
         ident = hits.ident.reshape(-1)
@@ -200,4 +204,4 @@ class SequenceWorld:
         else:
             img = planes.mean(0)
         image = (img.clamp(0, 1) * 255.0 + 0.5).to(torch.uint8).numpy()
-        return Frame(image, depth.astype(np.float32), road.numpy().copy(), dynamic.numpy().copy())
+        return Frame(image, depth.astype(np.float32), road.numpy().copy(), dynamic.numpy().copy(), vehicle.numpy().copy())

@@ -131,6 +131,15 @@ def rendered_splits(path: str | os.PathLike) -> tuple[str, ...]:
     return _check_splits(meta.get("rendered_splits", SPLITS))
 
 
+def world_version(path: str | os.PathLike) -> int:
+    """The generator version of the world at `path` (world.json's `generator_version`, 1 when absent); 0 without
+    a world.json."""
+    file = Path(path) / "world.json"
+    if not file.is_file():
+        return 0
+    return int(json.loads(file.read_text()).get("generator_version", 1))
+
+
 def is_complete(path: str | os.PathLike, splits=SPLITS) -> bool:
     """Whether `path` is a finished world (its COMPLETE marker) holding the frames of every split in `splits`
     (() asks for the marker alone)."""
@@ -171,8 +180,8 @@ def _write_sequence_meta(root: Path, config: WorldConfig, seq: int, n_frames: in
 
 def _write_sequence_files(root: Path, config: WorldConfig, world: SequenceWorld, seq: int, n_frames: int) -> None:
     odo, drive = _layout(root, config, seq)
-    subs = [odo / k for k in ("image_2", "depth_2", "road_2", "dynamic_2")]
-    subs += [drive / "image_02" / "data", drive / "road_02" / "data", drive / "oxts"]
+    subs = [odo / k for k in ("image_2", "depth_2", "road_2", "dynamic_2", "vehicle_2")]
+    subs += [drive / "image_02" / "data", drive / "road_02" / "data", drive / "vehicle_02" / "data", drive / "oxts"]
     if config.has_lidar(seq):
         subs.append(drive / "velodyne_points" / "data")
     for d in subs:
@@ -188,7 +197,7 @@ def _write_sequence_files(root: Path, config: WorldConfig, world: SequenceWorld,
         "".join(f"{n[0]:.9f} {n[1]:.9f} {n[2]:.9f} {h:.9f}\n" for n, h in zip(traj.normal, traj.height))
     )
     stamps = _timestamps(config.raw_date, n_frames)
-    for sub in ("image_02", "road_02", "oxts") + (("velodyne_points",) if config.has_lidar(seq) else ()):
+    for sub in ("image_02", "road_02", "vehicle_02", "oxts") + (("velodyne_points",) if config.has_lidar(seq) else ()):
         (drive / sub / "timestamps.txt").write_text(stamps)
 
 
@@ -213,8 +222,10 @@ def _write_frames(root: Path, config: WorldConfig, seq: int, n_frames: int, firs
             write_depth_png(odo / "depth_2" / name, fr.depth)
             _imwrite(odo / "road_2" / name, fr.road.astype(np.uint8) * 255)
             _imwrite(odo / "dynamic_2" / name, fr.dynamic.astype(np.uint8) * 255)
+            _imwrite(odo / "vehicle_2" / name, fr.vehicle.astype(np.uint8) * 255)
             _link_or_copy(odo / "image_2" / name, drive / "image_02" / "data" / raw_name)
             _link_or_copy(odo / "road_2" / name, drive / "road_02" / "data" / raw_name)
+            _link_or_copy(odo / "vehicle_2" / name, drive / "vehicle_02" / "data" / raw_name)
             if scans:
                 lidar.scan(world, f).tofile(drive / "velodyne_points" / "data" / f"{f:010d}.bin")
     return stop - first
@@ -432,15 +443,17 @@ def complete_world(path: str | os.PathLike, splits=SPLITS, progress: bool = True
 
 def ensure_world(root: str | os.PathLike, config: WorldConfig, progress: bool = True, splits=SPLITS) -> Path:
     """The cached world of `config` under root holding `splits` (default all): generated with just those if
-    missing or incomplete, the missing splits added if it lacks them (`add_splits`), never regenerated when
-    complete. Safe for concurrent callers (e.g. DDP ranks): an exclusive flock on root/.<name>-<hash>.lock
+    missing, incomplete or written by an older generator version, the missing splits added if it lacks them
+    (`add_splits`), never regenerated when complete and current. Safe for concurrent callers (e.g. DDP ranks): an exclusive flock on root/.<name>-<hash>.lock
     serialises them, and whoever comes second finds the world complete."""
     splits = _check_splits(splits)
     path = world_path(root, config)
-    if is_complete(path, splits):
+    if is_complete(path, splits) and world_version(path) == GENERATOR_VERSION:
         return path
     with _world_lock(path):
-        if not is_complete(path, ()):
+        if not is_complete(path, ()) or world_version(path) < GENERATOR_VERSION:
+            # a cache folder is this code's to write: one of an older generator (e.g. without vehicle masks) is
+            # rendered anew, the same config's frames with what the current version writes beside them
             generate_world(path, config, progress=progress, splits=splits)
         elif not is_complete(path, splits):
             add_splits(path, config, splits, progress=progress)
