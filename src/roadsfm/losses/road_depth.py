@@ -37,6 +37,26 @@ class RoadDepthLossOutput(NamedTuple):
         return self.weight.sum()
 
 
+def check_plane_term_inputs(depth: torch.Tensor, normal: torch.Tensor, height: torch.Tensor, inv_K: torch.Tensor,
+                            mask: torch.Tensor, mask_name: str, sample_valid: torch.Tensor | None = None) -> None:
+    """ValueError naming the argument unless depth is (B, 1, H, W), normal (B, 3), height (B,), inv_K (B, 3, 3),
+    the mask (B, 1, H, W) and sample_valid None or (B,): the inputs of a term that compares depth with a plane
+    (E_r here, E_c in losses.vehicle_contact)."""
+    if depth.dim() != 4 or depth.shape[1] != 1:
+        raise ValueError(f"depth must have shape (B, 1, H, W), got {tuple(depth.shape)}")
+    b, _, h, w = depth.shape
+    if normal.shape != (b, 3):
+        raise ValueError(f"normal must have shape ({b}, 3), got {tuple(normal.shape)}")
+    if height.shape != (b,):
+        raise ValueError(f"height must have shape ({b},), got {tuple(height.shape)}")
+    if inv_K.shape != (b, 3, 3):
+        raise ValueError(f"inv_K must have shape ({b}, 3, 3), got {tuple(inv_K.shape)}")
+    if mask.shape != (b, 1, h, w):
+        raise ValueError(f"{mask_name} must have shape ({b}, 1, {h}, {w}), got {tuple(mask.shape)}")
+    if sample_valid is not None and sample_valid.shape != (b,):
+        raise ValueError(f"sample_valid must have shape ({b},), got {tuple(sample_valid.shape)}")
+
+
 def road_depth_loss(
     depth: torch.Tensor,
     normal: torch.Tensor,
@@ -65,19 +85,8 @@ def road_depth_loss(
         RoadDepthLossOutput(loss, residual, weight); with no pixel left the loss is an exact 0 tied to
         the graph and num_pixels is 0.
     """
-    if depth.dim() != 4 or depth.shape[1] != 1:
-        raise ValueError(f"depth must have shape (B, 1, H, W), got {tuple(depth.shape)}")
+    check_plane_term_inputs(depth, normal, height, inv_K, road_mask, "road_mask", sample_valid)
     b, _, h, w = depth.shape
-    if normal.shape != (b, 3):
-        raise ValueError(f"normal must have shape ({b}, 3), got {tuple(normal.shape)}")
-    if height.shape != (b,):
-        raise ValueError(f"height must have shape ({b},), got {tuple(height.shape)}")
-    if inv_K.shape != (b, 3, 3):
-        raise ValueError(f"inv_K must have shape ({b}, 3, 3), got {tuple(inv_K.shape)}")
-    if road_mask.shape != (b, 1, h, w):
-        raise ValueError(f"road_mask must have shape ({b}, 1, {h}, {w}), got {tuple(road_mask.shape)}")
-    if sample_valid is not None and sample_valid.shape != (b,):
-        raise ValueError(f"sample_valid must have shape ({b},), got {tuple(sample_valid.shape)}")
     if routing not in ROUTINGS:
         raise ValueError(f"routing must be one of {ROUTINGS}, got {routing!r}")
     if not max_plane_depth > 0:

@@ -27,6 +27,7 @@ from typing import NamedTuple
 import torch
 
 from ..geometry import plane_depth
+from .road_depth import check_plane_term_inputs
 
 
 class VehicleContactOutput(NamedTuple):
@@ -72,19 +73,8 @@ def vehicle_contact_loss(depth: torch.Tensor, normal: torch.Tensor, height: torc
     sample_valid: optional (B,) bool, False drops a sample (no vehicle mask for it). With no pixel bounded the
     loss is an exact 0 tied to the graph.
     """
-    if depth.dim() != 4 or depth.shape[1] != 1:
-        raise ValueError(f"depth must have shape (B, 1, H, W), got {tuple(depth.shape)}")
-    b, _, h, w = depth.shape
-    if normal.shape != (b, 3):
-        raise ValueError(f"normal must have shape ({b}, 3), got {tuple(normal.shape)}")
-    if height.shape != (b,):
-        raise ValueError(f"height must have shape ({b},), got {tuple(height.shape)}")
-    if inv_K.shape != (b, 3, 3):
-        raise ValueError(f"inv_K must have shape ({b}, 3, 3), got {tuple(inv_K.shape)}")
-    if vehicle_mask.shape != (b, 1, h, w):
-        raise ValueError(f"vehicle_mask must have shape ({b}, 1, {h}, {w}), got {tuple(vehicle_mask.shape)}")
-    if sample_valid is not None and sample_valid.shape != (b,):
-        raise ValueError(f"sample_valid must have shape ({b},), got {tuple(sample_valid.shape)}")
+    check_plane_term_inputs(depth, normal, height, inv_K, vehicle_mask, "vehicle_mask", sample_valid)
+    b = depth.shape[0]
     if not max_height_m > 0:
         raise ValueError(f"max_height_m must be > 0 metres, got {max_height_m!r}")
     if not max_plane_depth > 0:
