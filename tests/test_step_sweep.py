@@ -241,5 +241,5 @@ def test_the_paper_loss_has_no_step_sweep(tiny_world, tmp_path):
 
 def test_without_a_ground_cnn_the_step_sweep_is_refused(tiny_world, tmp_path):
     overrides = ["experiment=monodepth2", "loss.step_sweep=0.5"]
-    with pytest.raises(Exception, match=r"loss.step_sweep=0 .*step_sweep=0.5"):  # Hydra wraps the ValueError
+    with pytest.raises(Exception, match=r"loss.step_sweep=0, .*step_sweep=0.5"):  # Hydra wraps the ValueError
         build_model(compose_config("train", tiny_overrides(tiny_world) + overrides, tmp_path))
