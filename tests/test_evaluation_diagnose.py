@@ -112,6 +112,7 @@ class TruePoseModel:
         self.scale, self.pitch_offset_deg = scale, pitch_offset_deg
 
         self.heights = iter([b["plane_gt"][:, 3].clone() for b in batches])
+        self.camera_height = 1.65  # h_c of the scale step (its heights are the true ones, metric)
 
     def __call__(self, images):
         T, normal = next(self.truth)
@@ -157,7 +158,8 @@ def test_road_step_source_reads_the_step_length_off_the_road(val_batches):
     # the road-step pose's landscape is lowest at the true plane where the Pose-CNN's is lowest 1 deg off. The sweep
     # reads the model's E_t grids: at 160x64 it needs the full resolution (downsample 1) to get within 2-6 cm.
     offsets, sources = [-1.0, -0.5, 0.0, 0.5, 1.0], ("true", "predicted", "road_step")
-    grids = LossSettings.from_mapping({"step_sweep_resolution_m": 0.05, "step_sweep_downsample": 1})
+    # scale mode none: the stand-in's heights are metric already, so the road step reads its plane as it is (s = 1)
+    grids = LossSettings.from_mapping({"step_sweep_resolution_m": 0.05, "step_sweep_downsample": 1, "scale_mode": "none"})
     results = {}
     for scale in (1.0, 1.2):
         model = TruePoseModel(val_batches, scale=scale, pitch_offset_deg=0.0)

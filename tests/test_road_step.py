@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import torch
 from test_losses import H, ROAD_AXES, ROAD_HEIGHT, ROAD_MASK_DEPTH, ROAD_NORMAL, W, _camera, _pose, render_plane
 
 from roadsfm.geometry import invert_intrinsics, plane_depth
+from roadsfm.losses import scaled_height
 from roadsfm.road_step import MIN_ALONG_M, road_steps
 
 STEP_M = 1.3  # not on the 0.1 m grid, so the parabola's refinement is exercised
@@ -87,3 +89,48 @@ def test_road_steps_refuse_a_transform_that_is_not_a_batch_of_4x4():
     drive = _drive(later=False)
     with pytest.raises(ValueError, match="s_T_t must have shape"):
         _steps(drive, drive["s_T_t"][:, :3])
+
+
+def test_the_road_step_takes_the_metric_height_so_a_scaled_plane_keeps_its_length():
+    # L* fixes L / h: given the network's h_t = 0.8 h_c, it is 0.8x the drive; given the scale step's s h_t = h_c,
+    # it is the drive in metres, as the Pose-CNN's translation and s D are
+    drive = _drive(later=False)
+    wrong = _scaled(drive["s_T_t"], 1.35)
+    network_h = drive["height"] * 0.8
+    args = (drive["target"], drive["source"], drive["K"], wrong, drive["normal"])
+    kw = dict(source_before_target=True, downsample=1)
+    raw = road_steps(*args, network_h, drive["mask"], **kw)
+    metric = road_steps(*args, scaled_height(network_h, float(drive["height"][0]), "height"), drive["mask"], **kw)
+    assert float(raw.s_T_t[0, :3, 3].norm()) == pytest.approx(0.8 * STEP_M, abs=0.03)
+    assert float(metric.s_T_t[0, :3, 3].norm()) == pytest.approx(STEP_M, abs=0.03)
+
+
+def test_evaluation_reads_the_road_step_at_the_metric_height_whatever_the_ground_cnns(tiny_world, trained_checkpoint):
+    # predict_sequence's road steps must not follow a drift of h_t (long44's 1.34 m gave steps 0.81x short)
+    from roadsfm.data.kitti.odometry import KittiOdometryLayout
+    from roadsfm.evaluation.runner import predict_sequence
+    from roadsfm.inference import Predictor
+
+    predictor = Predictor.from_checkpoint(trained_checkpoint)
+    layout = KittiOdometryLayout(tiny_world / "odometry")
+    seq = sorted(p.name for p in (tiny_world / "odometry" / "sequences").iterdir())[-1]
+    frames = list(range(1, 8))
+    # the two-step network barely moves: its pose is the drive's T_{t->t-1}, 1.3x too long, batch after batch
+    poses = torch.as_tensor(layout.poses(seq, "l"), dtype=torch.float32)
+    steps = [_scaled((torch.linalg.inv(poses[f - 1]) @ poses[f])[None], 1.3)[0] for f in frames]
+    queue = []
+
+    def pose(source, target):
+        if not queue:
+            queue.extend(steps)
+        return torch.stack([queue.pop(0) for _ in range(target.shape[0])])
+
+    predictor._run_pose = pose
+    before = predict_sequence(predictor, layout, seq, frames, 4, progress=False, road_step=True)
+    ground = predictor._run_ground
+    predictor._run_ground = lambda image: (lambda n, h: (n, 0.8 * h))(*ground(image))
+    after = predict_sequence(predictor, layout, seq, frames, 4, progress=False, road_step=True)
+    assert np.allclose(after.heights, 0.8 * before.heights)
+    assert bool(before.road_used.any()) and np.array_equal(before.road_used, after.road_used)
+    assert np.allclose(after.road_rel_poses, before.road_rel_poses, atol=1e-6)
+    assert np.allclose(after.rel_poses, before.rel_poses)

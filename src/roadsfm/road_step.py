@@ -11,8 +11,11 @@ not trusted (too few road pixels, a minimum at the grid's end, a flat cost), or 
 under MIN_ALONG_M, keeps the Pose-CNN's translation. The rotation is the Pose-CNN's.
 
 Nothing is trained and the networks' outputs are unchanged: this reads them, the two frames and the target's
-road mask. The metric scale is the Ground-CNN's camera height, as everywhere (h_t in the plane). It is not in
-the paper; evaluate.py reports its trajectory beside the Pose-CNN's (`road_step`).
+road mask. The sweep fixes the ratio L / h of the step to the plane's height, so L* is in the units of the height
+it is given. The callers give the scale step's metric height s h_t = h_c (losses.scaled_height), the units of the
+Pose-CNN's translation and of the metric depth s D_t: with h_t itself, L* came out h_t / h_c short (0.81x for a
+model whose h_t had drifted to 1.34 m, BENCHMARKS.md, issue 9 D). It is not in the paper; evaluate.py reports its
+trajectory beside the Pose-CNN's (`road_step`).
 """
 
 from __future__ import annotations
@@ -66,7 +69,8 @@ def road_steps(
     """The Pose-CNN's T_{t->s} with each pair's step length from the road (module docstring).
 
     target, source: (B, 3, H, W) frames in [0, 1]; K: (B, 3, 3) their intrinsics; s_T_t: (B, 4, 4) the
-    Pose-CNN's T_{t->s}; normal (B, 3), height (B,): the Ground-CNN's plane N^T P + h = 0 in frame t;
+    Pose-CNN's T_{t->s}; normal (B, 3), height (B,): the Ground-CNN's plane N^T P + h = 0 in frame t, h in the
+    units of s_T_t's translation (for a model trained with the scale step, losses.scaled_height: h_c);
     road_mask: (B, 1, H, W) the target's road (zeros for a frame without a mask: its pair keeps its step).
     The grids are E_t's (conf/loss: step_sweep_max_m, ..., step_sweep_downsample; the defaults are its defaults).
     """

@@ -31,7 +31,7 @@ from ..atomic import atomic_write_text
 from ..geometry import TILTS, plane_homography, pose_vec_to_transform, tilt_normals
 from ..geometry.pose import relative_transform
 from ..gridmin import parabola_minimum
-from ..losses import homography_loss, road_depth_loss
+from ..losses import homography_loss, road_depth_loss, scaled_height
 from ..road_step import road_steps, sweep_settings
 from . import readout
 from .ground import ground_normal_errors, normal_angle_deg, normal_tilts_deg
@@ -301,7 +301,8 @@ def plane_diagnosis(model, batches: Iterable[Mapping[str, torch.Tensor]], frame_
                     a["shift"][name].append(homography_shift_px(K, mixed_pose(pred_T, gt_T, name), plane, gt_T, plane, mask))
                 a["shift"]["tilt_1deg"].append(homography_shift_px(K, gt_T, tilted, gt_T, plane, mask))
                 if with_road_step:
-                    steps = road_steps(images[:, 0], images[:, j + 1], K, pred_T, out["normal"].float(), out["height"].float(),
+                    steps = road_steps(images[:, 0], images[:, j + 1], K, pred_T, out["normal"].float(),
+                                       scaled_height(out["height"].float(), model.camera_height, model.loss_settings.scale_mode),
                                        mask, source_before_target=fid < 0, **grids)
                     a["road_trans"].append((steps.s_T_t[:, :3, 3] - gt_T[:, :3, 3]).numpy())
                     a["road_used"].append(steps.used.numpy())

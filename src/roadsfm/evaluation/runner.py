@@ -28,6 +28,7 @@ from roadsfm.data.splits import SplitEntry
 from roadsfm.geometry import plane_homography
 from roadsfm.geometry.verticals import vertical_normal
 from roadsfm.inference import Predictor, load_model, log_contradictions
+from roadsfm.losses import scaled_height
 from roadsfm.progress import counter, track
 from roadsfm.road_step import road_steps, sweep_settings
 
@@ -145,12 +146,15 @@ def predict_sequence(predictor: Predictor, layout, seq: str, frames: list[int], 
         out = predictor.infer(images[:, 0], images[:, 1], K_native.expand(b, 3, 3))
         if road_step and out["normal"] is not None:
             mask = batch["road_mask"].float() * batch["road_mask_valid"].float().view(-1, 1, 1, 1)
+            # the plane at the metric height s h_t (the predictor's scale step): L* in metres, as s_T_t and the
+            # depth are; with h_t it would be in the network's units, off by h_t / h_c
+            height = scaled_height(out["height"], predictor.camera_height, "height")
             steps = road_steps(images[:, 0], images[:, 1], batch["K"].to(predictor.device), out["s_T_t"], out["normal"],
-                               out["height"], mask.to(predictor.device), source_before_target=True, **grids)
+                               height, mask.to(predictor.device), source_before_target=True, **grids)
             road_rel.append(steps.s_T_t.double().cpu().numpy())
             road_used.append(steps.used.cpu().numpy())
             road_H = plane_homography(K_native.expand(b, 3, 3), steps.s_T_t.double(), out["normal"].double(),
-                                      out["height"].double()).cpu().numpy()
+                                      height.double()).cpu().numpy()
             for k in range(b):
                 pred.road_homographies[frames[int(batch["index"][k])]] = road_H[k]
         out = {k: (v.cpu() if torch.is_tensor(v) else v) for k, v in out.items()}

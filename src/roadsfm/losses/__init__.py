@@ -15,7 +15,7 @@ from .photometric import (
 )
 from .motion import lateral_motion_loss, lateral_residual
 from .road_depth import ROUTINGS, RoadDepthLossOutput, road_depth_loss
-from .scale import SCALE_MODES, apply_scale, depth_scale
+from .scale import SCALE_MODES, apply_scale, depth_scale, scaled_height
 from .smoothness import smoothness_loss
 from .step_sweep import StepSweep, road_forward, step_sweep_loss, sweep_grids, sweep_step_length
 from .vehicle_contact import VehicleContactOutput, contact_ceiling, vehicle_contact_loss
@@ -43,6 +43,7 @@ __all__ = [
     "reprojection_loss",
     "road_depth_loss",
     "road_forward",
+    "scaled_height",
     "smoothness_loss",
     "step_sweep_loss",
     "sweep_grids",

@@ -26,6 +26,19 @@ def depth_scale(height: torch.Tensor, camera_height: float, mode: str) -> torch.
     return camera_height / height
 
 
+def scaled_height(height: torch.Tensor, camera_height: float, mode: str) -> torch.Tensor:
+    """The plane's height s h_t (B,) in the units of the scaled depth s D_t and of the translation the losses pair
+    with it: h_c for every image in mode `height`, h_t for `none`.
+
+    A length read off the road plane (road_step.road_steps) is in the units of the height it is given: given
+    h_t, it is in the network's units, and s h_t makes it metric, as s D_t is.
+
+    >>> [round(h, 4) for h in scaled_height(torch.tensor([1.3, 2.0]), 1.65, "height").tolist()]
+    [1.65, 1.65]
+    """
+    return depth_scale(height, camera_height, mode) * height
+
+
 def apply_scale(depth: torch.Tensor, height: torch.Tensor, camera_height: float, mode: str) -> torch.Tensor:
     """Depth used in every loss: s D_t with s = h_c / h_t per image (mode `height`), D_t for `none`.
 
