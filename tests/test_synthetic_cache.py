@@ -74,6 +74,36 @@ def test_ensure_world_renders_a_cached_world_of_an_older_generator_anew(tmp_path
     assert tree_digest(path) == current  # the same frames, with what this version writes beside them
 
 
+def test_ensure_world_refuses_a_cached_world_of_a_newer_generator_and_leaves_it(tmp_path):
+    import json
+
+    from roadsfm.data.io import DatasetError
+    from roadsfm.data.synthetic.config import GENERATOR_VERSION
+
+    path = ensure_world(tmp_path, MICRO)
+    meta = json.loads((path / "world.json").read_text())
+    meta["generator_version"] = GENERATOR_VERSION + 1  # another roadsfm's cache
+    (path / "world.json").write_text(json.dumps(meta))
+    (path / "COMPLETE").unlink()  # and incomplete: without the check it would be rendered over
+    before = tree_digest(path)
+    with pytest.raises(DatasetError, match=rf"world.json was written by a newer world generator \(version {GENERATOR_VERSION + 1}"):
+        ensure_world(tmp_path, MICRO)
+    assert tree_digest(path) == before
+
+
+@pytest.mark.parametrize("version", ["4", 0, True, 2.5])
+def test_a_generator_version_that_is_not_an_integer_from_1_names_the_file(tmp_path, version):
+    import json
+
+    from roadsfm.data.io import DatasetError
+    from roadsfm.data.synthetic.writer import world_version
+
+    (tmp_path / "world.json").write_text(json.dumps({"generator_version": version}))
+    with pytest.raises(DatasetError, match=r"world.json: generator_version must be an integer >= 1"):
+        world_version(tmp_path)
+    assert world_version(tmp_path / "nothing") == 0
+
+
 # train, val and test on three sequences of their own (MICRO's val reuses its test sequence)
 SPLIT3 = MICRO.replace(train_frames=(3,), val_frames=(3,), test_frames=(4,))
 

@@ -19,6 +19,7 @@ from torch.utils.data import DataLoader
 from .augment import JITTER_PROBABILITY
 from .dataset import DEFAULT_FRAME_IDS, EpochSeededSampler, FrameTupleDataset, KittiOdometryDataset, KittiRawDataset, check_working_size
 from .io import DatasetError
+from .synthetic.writer import check_generator_version
 from .masks import MaskRule, check_policy
 from .splits import read_split_file, split_file
 
@@ -220,37 +221,6 @@ def missing_splits(world: Path, splits: Sequence[str]) -> list[str]:
     `rendered_splits`; a world without that key, written whole or by hand, holds all it lists)."""
     rendered = json.loads((Path(world) / "world.json").read_text()).get("rendered_splits")
     return [] if rendered is None else [s for s in splits if s not in rendered]
-
-
-def check_generator_version(path: Path) -> int:
-    """The generator version of the world at `path` (world.json's `generator_version`; 1 when absent).
-
-    Every version's GT (depth, poses, planes_2.txt) is exact for its own images, so older worlds read as
-    before (version 1: a level camera at exactly the nominal height, which makes the calibrated prior
-    exact; version 2: the older road layout, synthetic.config.LEGACY_LAYOUT); a world from a newer
-    generator than this code is refused rather than read wrongly.
-    """
-    from .synthetic.config import GENERATOR_VERSION
-
-    file = path / "world.json"
-    try:
-        version = json.loads(file.read_text()).get("generator_version", 1)
-    except (OSError, ValueError, AttributeError) as exc:
-        raise DatasetError(f"{file} is not a readable world description: {exc}") from exc
-    if not isinstance(version, int) or version < 1:
-        raise DatasetError(f"{file}: generator_version must be an integer >= 1, got {version!r}")
-    if version > GENERATOR_VERSION:
-        raise DatasetError(
-            f"{file} was written by a newer world generator (version {version}; this code knows up to "
-            f"{GENERATOR_VERSION}): update roadsfm or regenerate it with `python -m roadsfm.data.synthetic --out {path}`"
-        )
-    if version < GENERATOR_VERSION:
-        was = {1: "a level camera at the nominal height, no mounting offset, the version-2 road layout",
-               2: "straights of 40-180 m and gentle curves, fewer turns than KITTI",
-               3: "no vehicle masks"}.get(version, "an older model")
-        log.info("%s: a world of generator version %d (%s); its GT is read as before; regenerate it for the current "
-                 "road-plane model and road layout", path, version, was)
-    return version
 
 
 def _plain_overrides(world) -> dict:

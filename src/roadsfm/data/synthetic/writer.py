@@ -6,6 +6,7 @@ import concurrent.futures
 import contextlib
 import fcntl
 import json
+import logging
 import multiprocessing
 import os
 import shutil
@@ -18,6 +19,7 @@ import torch
 from tqdm import tqdm
 
 from ...atomic import atomic_write_text
+from ..io import DatasetError
 from . import lidar
 from .config import FRAME_RATE_HZ, GENERATOR_VERSION, WorldConfig
 from .world import SequenceWorld
@@ -28,6 +30,8 @@ COMPLETE_MARKER = "COMPLETE"  # written last; a world folder without it is incom
 SPLITS = ("train", "val", "test")
 STEREO_BASELINE = 0.54  # m, KITTI's colour/grey stereo baseline (P1, P3 are written for completeness only)
 CALIB_TIME = "01-Jan-2011 00:00:00"
+
+log = logging.getLogger(__name__)
 
 
 def _fmt(values, spec: str = "%.12e") -> str:
@@ -132,12 +136,49 @@ def rendered_splits(path: str | os.PathLike) -> tuple[str, ...]:
 
 
 def world_version(path: str | os.PathLike) -> int:
-    """The generator version of the world at `path` (world.json's `generator_version`, 1 when absent); 0 without
-    a world.json."""
+    """The generator version of the world at `path`: world.json's `generator_version` (1 when the key is absent,
+    the first generator's worlds), 0 without a world.json (nothing written yet). One that cannot be read, or is
+    not an integer >= 1, is a DatasetError naming the file."""
     file = Path(path) / "world.json"
     if not file.is_file():
         return 0
-    return int(json.loads(file.read_text()).get("generator_version", 1))
+    try:
+        version = json.loads(file.read_text()).get("generator_version", 1)
+    except (OSError, ValueError, AttributeError) as exc:
+        raise DatasetError(f"{file} is not a readable world description: {exc}") from exc
+    if not isinstance(version, int) or isinstance(version, bool) or version < 1:
+        raise DatasetError(f"{file}: generator_version must be an integer >= 1, got {version!r}")
+    return version
+
+
+# what each older generator version lacked (check_generator_version's note)
+OLDER_VERSIONS = {1: "a level camera at the nominal height, no mounting offset, the version-2 road layout",
+                  2: "straights of 40-180 m and gentle curves, fewer turns than KITTI",
+                  3: "no vehicle masks"}
+
+
+def check_generator_version(path: str | os.PathLike) -> int:
+    """The generator version of the world at `path` (world_version), for reading it.
+
+    Every version's GT (depth, poses, planes_2.txt) is exact for its own images, so older worlds read as
+    before (version 1: a level camera at exactly the nominal height, which makes the calibrated prior
+    exact; version 2: the older road layout, synthetic.config.LEGACY_LAYOUT; version 3: no vehicle masks),
+    with a note; a world without a world.json, or from a newer generator than this code, is refused rather
+    than read wrongly.
+    """
+    file = Path(path) / "world.json"
+    version = world_version(path)
+    if version == 0:
+        raise DatasetError(f"{file} is not a readable world description: there is no such file")
+    if version > GENERATOR_VERSION:
+        raise DatasetError(
+            f"{file} was written by a newer world generator (version {version}; this code knows up to "
+            f"{GENERATOR_VERSION}): update roadsfm or regenerate it with `python -m roadsfm.data.synthetic --out {path}`"
+        )
+    if version < GENERATOR_VERSION:
+        log.info("%s: a world of generator version %d (%s); its GT is read as before; regenerate it for the current "
+                 "road-plane model and road layout", path, version, OLDER_VERSIONS.get(version, "an older model"))
+    return version
 
 
 def is_complete(path: str | os.PathLike, splits=SPLITS) -> bool:
@@ -451,6 +492,8 @@ def ensure_world(root: str | os.PathLike, config: WorldConfig, progress: bool = 
     if is_complete(path, splits) and world_version(path) == GENERATOR_VERSION:
         return path
     with _world_lock(path):
+        if world_version(path) > GENERATOR_VERSION:
+            check_generator_version(path)  # refused: another roadsfm's cache, never overwritten or read wrongly
         if not is_complete(path, ()) or world_version(path) < GENERATOR_VERSION:
             # a cache folder is this code's to write: one of an older generator (e.g. without vehicle masks) is
             # rendered anew, the same config's frames with what the current version writes beside them
