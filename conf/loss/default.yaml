@@ -33,3 +33,7 @@ vehicle_contact: 0.0       # weight of E_c (losses/vehicle_contact.py): a vehicl
                            # segmenter's vehicle classes); against moving cars' depth (BENCHMARKS.md, issue 9 D)
 vehicle_contact_max_height_m: 1.4   # bounds the column's vehicle pixels up to this height above the ground there
 vehicle_contact_max_m: 40.0         # columns whose ceiling is beyond this (near the horizon) are left out
+height_prior: 0.0          # weight of E_a (losses/scale.py): ((mean h_t - h_c) / sd)^2 over the batch, holding the gauge
+                           # that D and h_t share (every term but the homography's is unchanged if both scale); E_c
+                           # alone walked h_t from 1.65 to 1.34 m in long44 (BENCHMARKS.md, issue 9 D)
+height_prior_sd_m: 0.05    # the prior's sd in metres (KITTI's camera height: 1.637 +- 0.055 m)

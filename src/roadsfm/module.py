@@ -22,6 +22,7 @@ from roadsfm.geometry import plane_homography, warp_by_depth, warp_by_depths
 from roadsfm.hardware import check_channels_last, resolve_channels_last
 from roadsfm.losses import (
     apply_scale,
+    height_prior_loss,
     homography_loss,
     identity_error,
     lateral_motion_loss,
@@ -84,6 +85,10 @@ class LossSettings:
     vehicle_contact: float = 0.0
     vehicle_contact_max_height_m: float = 1.4  # the pixels bounded: up to this height above the ground there
     vehicle_contact_max_m: float = 40.0  # columns whose ceiling lies beyond this are left out
+    # The height prior E_a (losses.scale), not in the paper: the batch's mean h_t near the calibrated h_c, which
+    # holds the gauge that D and h_t otherwise share.
+    height_prior: float = 0.0
+    height_prior_sd_m: float = 0.05
 
     def __post_init__(self) -> None:
         if self.scale_mode not in SCALE_MODES:
@@ -99,11 +104,12 @@ class LossSettings:
             raise ValueError(f"loss.step_sweep_downsample must be an integer >= 1, got {self.step_sweep_downsample!r}")
         sweep_grids(self.step_sweep_max_m, self.step_sweep_resolution_m, self.step_sweep_rotation_deg,
                     self.step_sweep_rotation_resolution_deg)
-        for name in ("vehicle_contact_max_height_m", "vehicle_contact_max_m"):
+        for name in ("vehicle_contact_max_height_m", "vehicle_contact_max_m", "height_prior_sd_m"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value > 0):
                 raise ValueError(f"loss.{name} must be > 0 metres, got {value!r}")
-        for name in ("mu", "smoothness", "xi", "road_depth", "lateral", "vertical", "step_sweep", "vehicle_contact"):
+        for name in ("mu", "smoothness", "xi", "road_depth", "lateral", "vertical", "step_sweep", "vehicle_contact",
+                     "height_prior"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 key = "lambda" if name == "smoothness" else name
@@ -206,16 +212,16 @@ class RoadSfMModule(L.LightningModule):
         settings = self.loss_settings
         if ground_net is None and (
             settings.xi > 0 or settings.road_depth > 0 or settings.vertical > 0 or settings.step_sweep > 0
-            or settings.vehicle_contact > 0 or settings.scale_mode != "none"
+            or settings.vehicle_contact > 0 or settings.height_prior > 0 or settings.scale_mode != "none"
         ):
             raise ValueError(
                 "without a Ground-CNN (model.ground_net=null) the homography loss, the road depth-plane term, the "
-                "vertical-structure term, the road step sweep, the vehicle contact ceiling and the height scale step "
-                "are undefined: set loss.xi=0, loss.road_depth=0, loss.vertical=0, loss.step_sweep=0, "
-                "loss.vehicle_contact=0 and loss.scale_mode=none (got "
+                "vertical-structure term, the road step sweep, the vehicle contact ceiling, the height prior and the "
+                "height scale step are undefined: set loss.xi=0, loss.road_depth=0, loss.vertical=0, loss.step_sweep=0, "
+                "loss.vehicle_contact=0, loss.height_prior=0 and loss.scale_mode=none (got "
                 f"xi={settings.xi}, road_depth={settings.road_depth}, vertical={settings.vertical}, "
                 f"step_sweep={settings.step_sweep}, vehicle_contact={settings.vehicle_contact}, "
-                f"scale_mode={settings.scale_mode!r})"
+                f"height_prior={settings.height_prior}, scale_mode={settings.scale_mode!r})"
             )
         self.depth_net = depth_net
         self.pose_net = pose_net
@@ -389,6 +395,9 @@ class RoadSfMModule(L.LightningModule):
                     max_plane_depth=s.vehicle_contact_max_m,
                 ).loss
                 terms["total"] = terms["total"] + s.vehicle_contact * terms["vehicle_contact"]
+            if self.ground_net is not None and s.height_prior > 0:
+                terms["height_prior"] = height_prior_loss(out["height"], self.camera_height, s.height_prior_sd_m)
+                terms["total"] = terms["total"] + s.height_prior * terms["height_prior"]
             if self.ground_net is not None and s.step_sweep > 0:
                 terms["step_sweep"], terms["step_sweep_trusted"] = self._step_sweep_loss(target, sources, K, batch, out)
                 terms["total"] = terms["total"] + s.step_sweep * terms["step_sweep"]

@@ -1,6 +1,6 @@
 """The training losses as pure functions: photometric, smoothness, road homography, road depth-plane
 consistency, the lateral motion prior, the vertical-structure term, the road step sweep, the vehicle contact ceiling,
-scale step (METHOD.md)."""
+the height prior, scale step (METHOD.md)."""
 
 from .homography import HomographyLossOutput, homography_loss
 from .photometric import (
@@ -15,7 +15,7 @@ from .photometric import (
 )
 from .motion import lateral_motion_loss, lateral_residual
 from .road_depth import ROUTINGS, RoadDepthLossOutput, road_depth_loss
-from .scale import SCALE_MODES, apply_scale, depth_scale, scaled_height
+from .scale import SCALE_MODES, apply_scale, depth_scale, height_prior_loss, scaled_height
 from .smoothness import smoothness_loss
 from .step_sweep import StepSweep, road_forward, step_sweep_loss, sweep_grids, sweep_step_length
 from .vehicle_contact import VehicleContactOutput, contact_ceiling, vehicle_contact_loss
@@ -33,6 +33,7 @@ __all__ = [
     "apply_scale",
     "contact_ceiling",
     "depth_scale",
+    "height_prior_loss",
     "homography_loss",
     "identity_error",
     "lateral_motion_loss",

@@ -1,4 +1,5 @@
-"""The scale step: metric depth from the Ground-CNN's camera height (mode `height`) or none."""
+"""The scale step: metric depth from the Ground-CNN's camera height (mode `height`) or none; and the height
+prior E_a that holds the step's gauge."""
 
 from __future__ import annotations
 
@@ -65,3 +66,27 @@ def apply_scale(depth: torch.Tensor, height: torch.Tensor, camera_height: float,
     if mode == "none":
         return depth
     return depth * depth_scale(height, camera_height, mode).view(-1, 1, 1, 1)
+
+
+def height_prior_loss(height: torch.Tensor, camera_height: float, sd_m: float) -> torch.Tensor:
+    """E_a: ((mean_b h_t - h_c) / sd)^2, a Gaussian prior on the batch's mean camera height (not in the paper).
+
+    Depth, h_t and every term but the homography's are unchanged if D and h_t are scaled together (s D with
+    s = h_c / h_t is the same), so a small one-sided push on the depth, such as E_c's, walks h_t and D down
+    together: long44's h_t went from 1.65 to 1.34 m while its metric depth stayed metric, and the homography's
+    t / h_t then disagreed with the photometric loss's t by 1.23x. E_a holds that gauge where the calibration
+    puts it. It bounds the batch's mean, not each frame's h_t: the per-frame heave stays the Ground-CNN's.
+
+    Args:
+        height: (B,) the Ground-CNN's camera height h_t in metres.
+        camera_height: h_c, the calibrated height in metres.
+        sd_m: the prior's standard deviation in metres (> 0).
+
+    >>> round(height_prior_loss(torch.tensor([1.60, 1.60]), 1.65, 0.05).item(), 6)
+    1.0
+    """
+    if height.dim() != 1 or height.numel() == 0:
+        raise ValueError(f"height must have shape (B,) with B >= 1, got {tuple(height.shape)}")
+    if not sd_m > 0:
+        raise ValueError(f"sd_m must be > 0 metres, got {sd_m!r}")
+    return ((height.float().mean() - camera_height) / sd_m) ** 2
