@@ -45,7 +45,7 @@ from roadsfm.visualize import log_images, validation_panels
 SCALE_MODES = ("height", "none")
 NONFINITE_POLICIES = ("raise", "skip")
 LOGGED_TERMS = ("photometric", "smoothness", "homography", "road_depth", "lateral", "vertical", "step_sweep",
-                "vehicle_contact")
+                "vehicle_contact", "height_prior")
 
 
 @dataclass(frozen=True)

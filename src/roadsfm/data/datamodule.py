@@ -19,9 +19,9 @@ from torch.utils.data import DataLoader
 from .augment import JITTER_PROBABILITY
 from .dataset import DEFAULT_FRAME_IDS, EpochSeededSampler, FrameTupleDataset, KittiOdometryDataset, KittiRawDataset, check_working_size
 from .io import DatasetError
-from .synthetic.writer import check_generator_version
 from .masks import MaskRule, check_policy
 from .splits import read_split_file, split_file
+from .synthetic.writer import check_generator_version
 
 STAGES = ("train", "val", "test")
 
