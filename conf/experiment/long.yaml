@@ -22,6 +22,13 @@ data:
     # under-turned right turns (BENCHMARKS.md, issue 9 D, "A turn-balanced training world", "Eighty drives").
     seed: 2052
     train_frames: [60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60]
+# E_c, the vehicle contact ceiling, against the moving cars that photometric training puts too far (their Abs Rel
+# 0.39-0.86 on the held-out worlds without it, 0.21-0.24 with it), and E_a, the height prior, which holds the
+# gauge that E_c alone walked from h_t 1.65 to 1.34 m (long44, long45: BENCHMARKS.md, issue 9 D, "The vehicle
+# contact ceiling E_c", "The road step at the metric height, and the height prior E_a"). Weights chosen, not swept.
+loss:
+  vehicle_contact: 0.1
+  height_prior: 0.1
 trainer:
   max_epochs: 1000
 callbacks:
