@@ -7,7 +7,6 @@ Constructor arguments are plain values (paths, sizes, flags) so that Hydra confi
 from __future__ import annotations
 
 import json
-import logging
 import os
 import signal
 from collections.abc import Sequence
@@ -24,8 +23,6 @@ from .splits import read_split_file, split_file
 from .synthetic.writer import check_generator_version
 
 STAGES = ("train", "val", "test")
-
-log = logging.getLogger(__name__)
 
 
 def ignore_stop_signals(worker_id: int) -> None:

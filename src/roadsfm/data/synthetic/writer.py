@@ -492,9 +492,10 @@ def ensure_world(root: str | os.PathLike, config: WorldConfig, progress: bool = 
     if is_complete(path, splits) and world_version(path) == GENERATOR_VERSION:
         return path
     with _world_lock(path):
-        if world_version(path) > GENERATOR_VERSION:
+        version = world_version(path)
+        if version > GENERATOR_VERSION:
             check_generator_version(path)  # refused: another roadsfm's cache, never overwritten or read wrongly
-        if not is_complete(path, ()) or world_version(path) < GENERATOR_VERSION:
+        if not is_complete(path, ()) or version < GENERATOR_VERSION:
             # a cache folder is this code's to write: one of an older generator (e.g. without vehicle masks) is
             # rendered anew, the same config's frames with what the current version writes beside them
             generate_world(path, config, progress=progress, splits=splits)
