@@ -116,6 +116,12 @@ def test_evaluate_rejects_unknown_evaluation(tiny_world, tmp_path):
         evaluate(cfg)
 
 
+def test_evaluate_refuses_a_road_step_downsample_below_one(tiny_world, tmp_path):
+    cfg = compose_config("eval", eval_overrides(tiny_world) + ["road_step_downsample=0"], tmp_path)
+    with pytest.raises(ValueError, match="road_step_downsample must be an integer >= 1"):
+        evaluate(cfg)
+
+
 def test_checkpoint_not_matching_its_config_is_a_clear_error(trained_checkpoint, tmp_path):
     checkpoint = torch.load(trained_checkpoint, weights_only=False)
     checkpoint["roadsfm_config"]["model"]["ground_net"] = None  # config of the ablation, weights of ours

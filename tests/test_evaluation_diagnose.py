@@ -156,10 +156,11 @@ def test_diagnosis_sees_a_too_long_translation_in_its_length_only(val_batches):
 def test_road_step_source_reads_the_step_length_off_the_road(val_batches):
     # steps 20 % too long under the exact plane: the road gives the length back whatever the Pose-CNN's length, so
     # the road-step pose's landscape is lowest at the true plane where the Pose-CNN's is lowest 1 deg off. The sweep
-    # reads the model's E_t grids: at 160x64 it needs the full resolution (downsample 1) to get within 2-6 cm.
+    # reads the model's E_t grids, scored at the batch's resolution (road_step_downsample 1, evaluate.py's default,
+    # not the model's step_sweep_downsample): at 160x64 it needs that to get within 2-6 cm.
     offsets, sources = [-1.0, -0.5, 0.0, 0.5, 1.0], ("true", "predicted", "road_step")
     # scale mode none: the stand-in's heights are metric already, so the road step reads its plane as it is (s = 1)
-    grids = LossSettings.from_mapping({"step_sweep_resolution_m": 0.05, "step_sweep_downsample": 1, "scale_mode": "none"})
+    grids = LossSettings.from_mapping({"step_sweep_resolution_m": 0.05, "step_sweep_downsample": 2, "scale_mode": "none"})
     results = {}
     for scale in (1.0, 1.2):
         model = TruePoseModel(val_batches, scale=scale, pitch_offset_deg=0.0)
@@ -175,6 +176,11 @@ def test_road_step_source_reads_the_step_length_off_the_road(val_batches):
         assert landscape["road_step"]["best_offset_deg"] == 0.0 and landscape["predicted"]["best_offset_deg"] == 1.0
         assert landscape["road_step"]["loss"][2] < landscape["predicted"]["loss"][2]
     assert "road-step translation error" in _format_plane(results[1.2])
+    # the resolution is the argument's: at 2 (160x64 scored at 80x32) the lengths move
+    model = TruePoseModel(val_batches, scale=1.2, pitch_offset_deg=0.0)
+    model.loss_settings = grids
+    coarse = plane_diagnosis(model, val_batches, [0, -1, 1], offsets, sources=sources, road_step_downsample=2)
+    assert coarse["frames"]["1"]["road_step"] != results[1.2]["frames"]["1"]["road_step"]
     # the default sources leave it out; asked for without a Ground-CNN, it is refused
     assert "road_step" not in plane_diagnosis(TruePoseModel(val_batches, pitch_offset_deg=0.0), val_batches, [0, -1, 1], [0.0])["frames"]["1"]
     with pytest.raises(ValueError, match="road_step source needs a model with a Ground-CNN"):
@@ -449,3 +455,9 @@ def test_yaw_diagnosis_needs_ground_truth_poses_and_leaves_the_true_depth_out_wi
     batch["has_pose_gt"] = torch.zeros_like(batch["has_pose_gt"])
     with pytest.raises(ValueError, match="needs GT poses"):
         yaw_diagnosis(TrueMotionModel([batch]), [batch], [0, -1, 1], [0.0])
+
+
+def test_plane_command_refuses_a_road_step_downsample_below_one(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        main(["plane", str(tmp_path / "none.ckpt"), "--road-step-downsample", "0"])
+    assert "--road-step-downsample must be at least 1" in capsys.readouterr().err

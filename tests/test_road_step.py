@@ -11,7 +11,8 @@ from test_losses import H, ROAD_AXES, ROAD_HEIGHT, ROAD_MASK_DEPTH, ROAD_NORMAL,
 
 from roadsfm.geometry import invert_intrinsics, plane_depth
 from roadsfm.losses import scaled_height
-from roadsfm.road_step import MIN_ALONG_M, road_steps
+from roadsfm.module import LossSettings
+from roadsfm.road_step import INFERENCE_DOWNSAMPLE, MIN_ALONG_M, road_steps, sweep_settings
 
 STEP_M = 1.3  # not on the 0.1 m grid, so the parabola's refinement is exercised
 YAW_DEG = 0.5  # the car turns a little between the frames
@@ -132,5 +133,39 @@ def test_evaluation_reads_the_road_step_at_the_metric_height_whatever_the_ground
     after = predict_sequence(predictor, layout, seq, frames, 4, progress=False, road_step=True)
     assert np.allclose(after.heights, 0.8 * before.heights)
     assert bool(before.road_used.any()) and np.array_equal(before.road_used, after.road_used)
-    assert np.allclose(after.road_rel_poses, before.road_rel_poses, atol=1e-6)
+    # to float32 rounding through the sweep (2e-5 m at the working resolution; h_t's units would move them 0.3 m)
+    assert np.allclose(after.road_rel_poses, before.road_rel_poses, atol=1e-4)
     assert np.allclose(after.rel_poses, before.rel_poses)
+
+
+def test_sweep_settings_keep_the_models_grids_and_take_the_inference_resolution():
+    settings = LossSettings.from_mapping({"step_sweep_resolution_m": 0.05, "step_sweep_downsample": 2})
+    assert sweep_settings(settings)["downsample"] == 2  # E_t's own, for training
+    grids = sweep_settings(settings, INFERENCE_DOWNSAMPLE)
+    assert INFERENCE_DOWNSAMPLE == 1 and grids["downsample"] == 1 and grids["resolution_m"] == 0.05
+    assert sweep_settings(None) == {} and sweep_settings(None, 3) == {"downsample": 3}
+    for bad in (0, -1, 1.5, True, "2"):
+        with pytest.raises(ValueError, match="road step's downsample must be an integer >= 1"):
+            sweep_settings(settings, bad)
+
+
+def test_evaluation_scores_the_road_step_at_the_working_resolution(tiny_world, trained_checkpoint, monkeypatch):
+    # E_t's training-time downsample (2) gave slow steps 2 % short with exact inputs; evaluation scores at 1
+    import roadsfm.evaluation.runner as runner
+    from roadsfm.data.kitti.odometry import KittiOdometryLayout
+    from roadsfm.inference import Predictor
+
+    seen, real = [], runner.road_steps
+
+    def spy(*args, **kwargs):
+        seen.append((kwargs["downsample"], kwargs["resolution_m"]))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(runner, "road_steps", spy)
+    predictor = Predictor.from_checkpoint(trained_checkpoint)
+    layout = KittiOdometryLayout(tiny_world / "odometry")
+    seq = sorted(p.name for p in (tiny_world / "odometry" / "sequences").iterdir())[-1]
+    resolution = predictor.model.loss_settings.step_sweep_resolution_m
+    runner.predict_sequence(predictor, layout, seq, [1, 2, 3, 4], 4, progress=False, road_step=True)
+    runner.predict_sequence(predictor, layout, seq, [1, 2, 3, 4], 4, progress=False, road_step=True, road_step_downsample=2)
+    assert seen == [(1, resolution), (2, resolution)]  # the resolution asked for, the model's own length grid

@@ -31,14 +31,31 @@ from .losses.step_sweep import road_forward, sweep_grids, sweep_step_length
 MIN_ALONG_M = 0.05
 
 
-def sweep_settings(loss_settings) -> dict:
+# The sweep's scoring resolution at inference (evaluate.py's `road_step_downsample`, diagnose's
+# --road-step-downsample): the working resolution itself. E_t's own 2 (conf/loss step_sweep_downsample, 160x48 at
+# the quickstart's 320x96) is a training-time economy; with the true motion and plane it returned 0.980x the step
+# on held-out world v3 58213's slow pairs (0.2-0.5 m), 1.004x at 1 (BENCHMARKS.md, issue 9 D, "long46").
+INFERENCE_DOWNSAMPLE = 1
+
+
+def check_downsample(value, name: str) -> int:
+    """A scoring downsample factor: an integer >= 1 (a bool is refused), else ValueError naming `name`."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"{name} must be an integer >= 1 (1: the working resolution), got {value!r}")
+    return value
+
+
+def sweep_settings(loss_settings, downsample: int | None = None) -> dict:
     """road_steps' grid arguments from a model's E_t settings (module.LossSettings: conf/loss step_sweep_*);
-    None (a model without them): {}, road_steps' own defaults, which are E_t's."""
+    None (a model without them): road_steps' own defaults, which are E_t's. downsample: the scoring resolution
+    instead of E_t's (INFERENCE_DOWNSAMPLE at inference); None keeps E_t's."""
     s = loss_settings
-    if s is None:
-        return {}
-    return dict(max_m=s.step_sweep_max_m, resolution_m=s.step_sweep_resolution_m, rotation_deg=s.step_sweep_rotation_deg,
-                rotation_resolution_deg=s.step_sweep_rotation_resolution_deg, downsample=s.step_sweep_downsample)
+    grids = {} if s is None else dict(
+        max_m=s.step_sweep_max_m, resolution_m=s.step_sweep_resolution_m, rotation_deg=s.step_sweep_rotation_deg,
+        rotation_resolution_deg=s.step_sweep_rotation_resolution_deg, downsample=s.step_sweep_downsample)
+    if downsample is not None:
+        grids["downsample"] = check_downsample(downsample, "the road step's downsample")
+    return grids
 
 
 class RoadSteps(NamedTuple):

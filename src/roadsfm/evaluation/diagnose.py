@@ -32,7 +32,7 @@ from ..geometry import TILTS, plane_homography, pose_vec_to_transform, tilt_norm
 from ..geometry.pose import relative_transform
 from ..gridmin import parabola_minimum
 from ..losses import homography_loss, road_depth_loss, scaled_height
-from ..road_step import road_steps, sweep_settings
+from ..road_step import INFERENCE_DOWNSAMPLE, road_steps, sweep_settings
 from . import readout
 from .ground import ground_normal_errors, normal_angle_deg, normal_tilts_deg
 from .homography import dense_homography_error
@@ -249,7 +249,8 @@ def _gain(pred: list[np.ndarray], gt: list[np.ndarray]) -> dict:
 
 def plane_diagnosis(model, batches: Iterable[Mapping[str, torch.Tensor]], frame_ids: Sequence[int],
                     offsets_deg: Sequence[float] = DEFAULT_OFFSETS_DEG,
-                    sources: Sequence[str] = POSE_SOURCES, tilt: str = "pitch") -> dict:
+                    sources: Sequence[str] = POSE_SOURCES, tilt: str = "pitch",
+                    road_step_downsample: int = INFERENCE_DOWNSAMPLE) -> dict:
     """Pose errors and homography-loss landscapes of a RoadSfMModule over batches (sample dicts of
     docs/DESIGN.md with pose_gt and plane_gt), per source frame id, over offsets of the plane's `tilt`.
 
@@ -262,14 +263,15 @@ def plane_diagnosis(model, batches: Iterable[Mapping[str, torch.Tensor]], frame_
 
     sources: POSE_SOURCES's mixes of the Pose-CNN's and the true pose, and "road_step": the Pose-CNN's transform
     with its step length from the road (road_step.road_steps on the pair, the model's plane and the target's road
-    mask, with the model's E_t grids). That one needs the model's "normal" and "height", and adds to each frame
+    mask, with the model's E_t grids scored at 1 / road_step_downsample of the batch's resolution, evaluate.py's
+    default). That one needs the model's "normal" and "height", and adds to each frame
     "road_step": {"used": the share of pairs whose length came from the road, "translation_error_m": {mean, rms}}.
     """
     for source in sources:
         if source not in PLANE_SOURCES:
             raise ValueError(f"pose source must be one of {PLANE_SOURCES}, got {source!r}")
     with_road_step = "road_step" in sources
-    grids = sweep_settings(getattr(model, "loss_settings", None)) if with_road_step else {}
+    grids = sweep_settings(getattr(model, "loss_settings", None), road_step_downsample) if with_road_step else {}
     if tilt not in TILTS:
         raise ValueError(f"tilt must be one of {TILTS}, got {tilt!r}")
     fids = [int(f) for f in frame_ids[1:]]
@@ -649,6 +651,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--sources", nargs="+", default=list(POSE_SOURCES), choices=PLANE_SOURCES,
                    help="poses to scan under (default: every mix of POSE_SOURCES; road_step: the road-step pose, "
                         "which needs a Ground-CNN)")
+    p.add_argument("--road-step-downsample", type=int, default=INFERENCE_DOWNSAMPLE,
+                   help="the road_step source's sweep scored at 1/N of the batch's resolution "
+                        f"(default {INFERENCE_DOWNSAMPLE}, evaluate.py's road_step_downsample)")
     p.add_argument("--out", type=Path, help="also write the result as JSON here")
     t = sub.add_parser("trajectory", help="pitch of the road ahead and per-frame yaw along KITTI-format pose files")
     t.add_argument("poses", nargs="+", type=Path, help="KITTI pose files (12 numbers a line)")
@@ -717,9 +722,12 @@ def main(argv: list[str] | None = None) -> int:
     elif args.command in ("plane", "yaw"):
         if args.batches < 1:
             parser.error(f"--batches must be at least 1, got {args.batches}")
+        if args.command == "plane" and args.road_step_downsample < 1:
+            parser.error(f"--road-step-downsample must be at least 1 (1: the batch's resolution), got {args.road_step_downsample}")
         model, batches = _checkpoint_batches(args, parser)
         if args.command == "plane":
-            result = plane_diagnosis(model, batches, model.frame_ids, args.offsets, args.sources, args.tilt)
+            result = plane_diagnosis(model, batches, model.frame_ids, args.offsets, args.sources, args.tilt,
+                                     road_step_downsample=args.road_step_downsample)
             print(_format_plane(result))
         else:
             result = yaw_diagnosis(model, batches, model.frame_ids, args.offsets)

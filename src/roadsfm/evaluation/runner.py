@@ -30,7 +30,7 @@ from roadsfm.geometry.verticals import vertical_normal
 from roadsfm.inference import Predictor, load_model, log_contradictions
 from roadsfm.losses import scaled_height
 from roadsfm.progress import counter, track
-from roadsfm.road_step import road_steps, sweep_settings
+from roadsfm.road_step import INFERENCE_DOWNSAMPLE, check_downsample, road_steps, sweep_settings
 
 from . import report
 from .baselines import OrbVisualOdometry, estimate_road_homography
@@ -127,17 +127,19 @@ def sequence_dataset(layout, seq: str, frames: list[int], size) -> FrameTupleDat
 
 def predict_sequence(predictor: Predictor, layout, seq: str, frames: list[int], batch_size: int,
                      gt_depth_fn=None, keep_examples: int = 3, progress: bool = True,
-                     road_step: bool = False) -> SequencePrediction:
+                     road_step: bool = False, road_step_downsample: int = INFERENCE_DOWNSAMPLE) -> SequencePrediction:
     """Run the predictor over consecutive pairs (t-1, t) of `frames` (t >= 1) and score depth on the fly.
 
     road_step: also give each pair's transform with its step length from the road (roadsfm.road_step), where the
-    model has a Ground-CNN: `road_rel_poses` and `road_used` (a frame without a road mask keeps the Pose-CNN's)."""
+    model has a Ground-CNN: `road_rel_poses` and `road_used` (a frame without a road mask keeps the Pose-CNN's).
+    road_step_downsample: the sweep's scoring resolution, 1 the working resolution (road_step.INFERENCE_DOWNSAMPLE);
+    the length and rotation grids are the model's E_t's."""
     dataset = sequence_dataset(layout, seq, frames, predictor.size)
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=0)
     # H_{t->t-1} between native pixels straight from the native K (the working K is its resized copy)
     K_native = torch.as_tensor(layout.intrinsics(seq, "l"), dtype=torch.float64, device=predictor.device)
     rel, normals, heights, road_rel, road_used = [], [], [], [], []
-    grids = sweep_settings(getattr(predictor.model, "loss_settings", None)) if road_step else {}
+    grids = sweep_settings(getattr(predictor.model, "loss_settings", None), road_step_downsample) if road_step else {}
     pred = SequencePrediction(frames=list(frames), rel_poses=np.zeros((0, 4, 4)), normals=None, heights=None)
     bar = counter(len(dataset), f"sequence {seq}", enabled=progress)
     for batch in loader:
@@ -287,6 +289,7 @@ def evaluate(cfg: DictConfig) -> dict:
         raise ValueError(f"evaluations {unknown} unknown; choose from {list(EVALUATIONS)}")
     if cfg.precision not in (32, "32", "bf16"):
         raise ValueError(f"precision must be 32 or bf16, got {cfg.precision!r}")
+    check_downsample(cfg.get("road_step_downsample", INFERENCE_DOWNSAMPLE), "road_step_downsample")
     torch.manual_seed(int(cfg.seed))
     explicit = _explicit_overrides()
     model = load_predictor(cfg, cfg.ckpt_path, explicit) if cfg.get("ckpt_path") else None
@@ -328,6 +331,7 @@ def _evaluate_sequence(seq, model, ablation, data, cfg, metrics, figures, out_di
     gt_planes = data.gt_planes(seq)
     K_native = data.native_K(seq)
     want_depth = "depth" in wanted and model is not None
+    road_step_downsample = int(cfg.get("road_step_downsample", INFERENCE_DOWNSAMPLE))  # checked by evaluate()
     preds = {}
     for name, net in (("ours", model), ("monodepth2", ablation)):
         if net is not None:
@@ -335,6 +339,7 @@ def _evaluate_sequence(seq, model, ablation, data, cfg, metrics, figures, out_di
                 net, data.layout, seq, frames[1:], int(cfg.batch_size),
                 gt_depth_fn=data.gt_depth if (want_depth and name == "ours") else None, progress=progress,
                 road_step=name == "ours" and bool({"vo", "homography"} & set(wanted)) and bool(cfg.get("road_step", True)),
+                road_step_downsample=road_step_downsample,
             )
     # depth: accumulated over all test sequences
     if want_depth and "ours" in preds:
