@@ -73,7 +73,7 @@ def test_diagnose_reads_the_data_at_the_checkpoints_resolution(tiny_world, train
     class Seen(Exception):
         pass
 
-    def record(model, batches, *args):
+    def record(model, batches, *args, **kwargs):
         raise Seen(tuple(next(iter(batches))["image"].shape))
 
     monkeypatch.setattr(diagnose, "plane_diagnosis", record)

@@ -33,8 +33,9 @@ MIN_ALONG_M = 0.05
 
 # The sweep's scoring resolution at inference (evaluate.py's `road_step_downsample`, diagnose's
 # --road-step-downsample): the working resolution itself. E_t's own 2 (conf/loss step_sweep_downsample, 160x48 at
-# the quickstart's 320x96) is a training-time economy; with the true motion and plane it returned 0.980x the step
-# on held-out world v3 58213's slow pairs (0.2-0.5 m), 1.004x at 1 (BENCHMARKS.md, issue 9 D, "long46").
+# the quickstart's 320x96) is a training-time economy: with the true motion and plane it returned the slow steps
+# (0.2-0.5 m) of the four held-out worlds 0.890-0.986x long, and 0.983-1.006x at 1 (BENCHMARKS.md, issue 9 D,
+# "The road step scored at the working resolution").
 INFERENCE_DOWNSAMPLE = 1
 
 
