@@ -150,7 +150,7 @@ def test_sweep_settings_keep_the_models_grids_and_take_the_inference_resolution(
 
 
 def test_evaluation_scores_the_road_step_at_the_working_resolution(tiny_world, trained_checkpoint, monkeypatch):
-    # E_t's training-time downsample (2) gave slow steps 2 % short with exact inputs; evaluation scores at 1
+    # E_t's training-time downsample (2) gave slow steps 1-11 % short with exact inputs; evaluation scores at 1
     import roadsfm.evaluation.runner as runner
     from roadsfm.data.kitti.odometry import KittiOdometryLayout
     from roadsfm.inference import Predictor

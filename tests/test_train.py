@@ -236,8 +236,8 @@ def test_long_experiment_is_the_quickstart_for_longer_with_step_checkpoints(tmp_
     # and E_c with E_a, which the quickstart's 300 steps leave out (BENCHMARKS.md, issue 9 D, long45)
     long_loss = OmegaConf.to_container(long.loss)
     assert (long_loss.pop("vehicle_contact"), long_loss.pop("height_prior")) == (0.1, 0.1)
-    assert {k: v for k, v in long_loss.items()} == {k: v for k, v in OmegaConf.to_container(quick.loss).items()
-                                                    if k not in ("vehicle_contact", "height_prior")}
+    assert long_loss == {k: v for k, v in OmegaConf.to_container(quick.loss).items()
+                         if k not in ("vehicle_contact", "height_prior")}
     assert long.data.vehicle_masks is True and quick.data.vehicle_masks is False
     # the same kind of world (another seed) with eight times the training drives (the Pose-CNN's step length and yaw
     # need the roads' variety)
